@@ -1,0 +1,13 @@
+"""
+Gymnasium worlds for robot navigation. Importing this package registers their ids.
+
+The worlds know nothing of the learning algorithm: use them with any RL library.
+"""
+
+from gymnasium.envs.registration import register
+
+from envs.grid_homing import GridHomingEnv
+
+register(id="GridHoming-v0", entry_point="envs.grid_homing:GridHomingEnv", max_episode_steps=100)
+
+__all__ = ["GridHomingEnv"]

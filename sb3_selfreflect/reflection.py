@@ -1,0 +1,133 @@
+"""Deciding, at each episode end, whether to reflect on the episode, rewind it, or leave it."""
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_selfreflect.episodes import Decision, EpisodeRecord
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC
+
+DecisionFn = Callable[[EpisodeRecord, Sequence[EpisodeRecord]], Decision]
+
+
+@dataclass(frozen=True)
+class PaperRule:
+    """
+    The paper's rule (§III.A), as a decision function ``rule(episode, past_episodes)``.
+
+    - reflect when the episode reached the goal and its length is ≤ the second-smallest length of
+      the past episodes compared with (so at least two of them are needed);
+    - rewind when it failed, or when it is at least as long as the longest of them; only once
+      ``rewind_after`` episodes have passed (the paper's j initial non-reversing episodes).
+
+    Two guards, on by default, keep rewinds from locking the agent into a failure (a rewind brings
+    back the parameters the episode started from; if those fail, rewinding again replays the same
+    failure, for ever in a deterministic world): ``rewind_needs_success`` waits for a first
+    success, and ``max_consecutive_rewinds`` keeps the learning of a bad episode that started
+    from parameters a rewind just restored. ``PaperRule(rewind_needs_success=False,
+    max_consecutive_rewinds=None)`` is the paper's rule to the letter.
+
+    :param rewind_after: number of initial episodes that are never rewound (the paper's j)
+    :param history_window: compare with the last N episodes only (the paper's proposed fix: an
+        early very long episode no longer shields later bad ones); ``None``: all past episodes
+    :param rewind_needs_success: rewind only once a past episode has succeeded
+    :param max_consecutive_rewinds: at most this many rewinds in a row (``None``: no limit)
+    """
+
+    rewind_after: int = 5
+    history_window: int | None = None
+    rewind_needs_success: bool = True
+    max_consecutive_rewinds: int | None = 1
+
+    def __post_init__(self) -> None:
+        if self.rewind_after < 0:
+            raise ValueError(f"rewind_after={self.rewind_after!r} must be >= 0")
+        if self.history_window is not None and self.history_window < 2:
+            raise ValueError(f"history_window={self.history_window!r} must be >= 2 (or None for all episodes)")
+        if self.max_consecutive_rewinds is not None and self.max_consecutive_rewinds < 1:
+            raise ValueError(f"max_consecutive_rewinds={self.max_consecutive_rewinds!r} must be >= 1 (or None)")
+
+    def __call__(self, episode: EpisodeRecord, past: Sequence[EpisodeRecord]) -> Decision:
+        compared = past[-self.history_window :] if self.history_window is not None else past
+        lengths = sorted(e.length for e in compared)
+        may_rewind = (
+            len(past) >= self.rewind_after
+            and (not self.rewind_needs_success or any(e.success for e in past))
+            and (self.max_consecutive_rewinds is None or self._trailing_rewinds(past) < self.max_consecutive_rewinds)
+        )
+        if not episode.success:
+            return "rewind" if may_rewind else None
+        if len(lengths) >= 2 and episode.length <= lengths[1]:
+            return "reflect"
+        if may_rewind and lengths and episode.length >= lengths[-1]:
+            return "rewind"
+        return None
+
+    @staticmethod
+    def _trailing_rewinds(past: Sequence[EpisodeRecord]) -> int:
+        count = 0
+        for episode in reversed(past):
+            if episode.decision != "rewind":
+                break
+            count += 1
+        return count
+
+
+class SelfReflectionCallback(BaseCallback):
+    """
+    At each episode end of a :class:`SelfReflectAC`, ask a decision function what to do with the
+    episode's learning and do it: :meth:`SelfReflectAC.reflect`, :meth:`SelfReflectAC.rewind`, or
+    nothing. Episodes with learning switched off (cool-down) are left alone.
+
+    :param rewind_after: the paper's j (see :class:`PaperRule`); ignored with ``decision_fn``
+    :param history_window: compare with the last N episodes only; ignored with ``decision_fn``
+    :param decision_fn: your own rule, ``fn(episode, past_episodes) -> "reflect" | "rewind" | None``
+        (default: :class:`PaperRule`)
+    :param allow_reflect: carry out reflect decisions (``False``: the rewind-only ablation)
+    :param allow_rewind: carry out rewind decisions (``False``: the reflect-only ablation)
+    :param verbose: 1 prints each decision
+    """
+
+    model: SelfReflectAC
+
+    def __init__(
+        self,
+        rewind_after: int = 5,
+        history_window: int | None = None,
+        decision_fn: DecisionFn | None = None,
+        allow_reflect: bool = True,
+        allow_rewind: bool = True,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        self.decision_fn: DecisionFn = (
+            PaperRule(rewind_after=rewind_after, history_window=history_window) if decision_fn is None else decision_fn
+        )
+        self.allow_reflect = allow_reflect
+        self.allow_rewind = allow_rewind
+
+    def _init_callback(self) -> None:
+        if not isinstance(self.model, SelfReflectAC):
+            raise TypeError(
+                "SelfReflectionCallback works with SelfReflectAC (it needs learning traces), "
+                f"got {type(self.model).__name__}"
+            )
+
+    def _on_step(self) -> bool:
+        if not self.locals["dones"][0] or not self.model.decision_pending:
+            return True
+        history = self.model.episode_history
+        episode = history[-1]
+        decision = self.decision_fn(episode, history[:-1])
+        if decision not in ("reflect", "rewind", None):
+            raise ValueError(f"the decision function returned {decision!r}; expected 'reflect', 'rewind' or None")
+        if decision == "reflect" and self.allow_reflect:
+            self.model.reflect()
+        elif decision == "rewind" and self.allow_rewind:
+            self.model.rewind()
+        else:
+            return True
+        if self.verbose >= 1:
+            print(f"episode {episode.index}: {decision} (length {episode.length}, success {episode.success})")
+        return True

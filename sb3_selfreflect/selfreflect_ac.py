@@ -1,0 +1,471 @@
+"""SelfReflectAC: the self-reflective blended actor-critic, trained online with two eligibility traces."""
+
+import sys
+import time
+from typing import Any, ClassVar, Literal, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import LinearSchedule, safe_mean
+from torch import nn
+
+from sb3_selfreflect.episodes import EpisodeRecord
+from sb3_selfreflect.policies import BlendedPolicy
+from sb3_selfreflect.schedules import as_schedule
+from sb3_selfreflect.traces import BetaRule, EligibilityTrace, TraceMode
+
+SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
+ActorUpdate = Literal["winner", "all"]
+ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
+
+
+def _flat(tensors: list[th.Tensor] | tuple[th.Tensor, ...]) -> th.Tensor:
+    return th.cat([t.reshape(-1) for t in tensors])
+
+
+class SelfReflectAC(BaseAlgorithm):
+    """
+    Self-reflective blended actor-critic (Altahhan, "Self-reflective Deep Reinforcement Learning").
+
+    After every environment step the TD error δ_t = r + γ V(s') (1 − terminated) − V(s) drives two
+    eligibility traces, one for the critic's weights w and one for the actor's θ, and the updates
+    Δw = α_w δ e_w, Δθ = α_θ δ e_θ are applied at once: TD(λ), with no optimiser. The updates of an
+    episode add up to its learning traces L_w, L_θ, which :meth:`reflect` re-applies and
+    :meth:`rewind` undoes between episodes (eq. 17, 18); :class:`SelfReflectionCallback` decides which.
+
+    :param policy: the policy: ``"BlendedPolicy"`` or a :class:`BlendedPolicy` subclass
+    :param env: the environment (one: the traces are per episode, so ``n_envs`` must be 1)
+    :param learning_rate: critic step size α_w: a number, a schedule, or ``"lin_<x>"``
+    :param actor_learning_rate: actor step size α_θ. It is ~100× the critic's because ∂V/∂θ carries
+        the extra factor w(i) Q(i)(1 − Q(i)) ≈ 1/4 twice over (see ``docs/ALGORITHM.md``)
+    :param gamma: discount factor γ
+    :param trace_lambda: λ of the critic's accumulating trace (and the actor's, by default)
+    :param actor_trace_lambda: λ' of the actor's accumulating trace (default: ``trace_lambda``)
+    :param trace_mode: ``"conjugate"`` (λ_t from a conjugate-gradient β_t, eq. 7, 11, 12) or
+        ``"accumulating"`` (fixed λ, eq. 15, 16)
+    :param beta_rule: conjugate β: ``"PR"`` (Polak–Ribière, clipped at 0), ``"FR"``, ``"HS"``
+    :param lambda_max: upper bound of the conjugate λ_t
+    :param actor_update: ``"winner"``: the actor learns on the unit of the action taken only (its
+        gradient enters the actor trace through Q(a_t) alone); ``"all"``: through every unit
+    :param rho: regulariser ρ of reflect (θ ← ρθ + L) and rewind (θ ← (θ − L)/ρ)
+    :param exploration_fraction: fraction of training over which ε decays
+    :param exploration_initial_eps: initial ε of the ε-greedy exploration
+    :param exploration_final_eps: final ε
+    :param learning_enabled: learn online; ``False`` is the paper's cool-down: greedy actions, no
+        updates, no reflection, episodes still recorded
+    :param stats_window_size: window of the rollout statistics (episode reward, length, success)
+    :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
+    :param policy_kwargs: keyword arguments of the policy
+    :param verbose: 0 silent, 1 training summaries, 2 debug
+    :param seed: seed of the random generators
+    :param device: torch device; the network is small, the CPU is fastest
+    :param _init_setup_model: build the network at creation
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"BlendedPolicy": BlendedPolicy}
+    policy: BlendedPolicy
+    exploration_schedule: Schedule
+
+    def __init__(
+        self,
+        policy: str | type[BlendedPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | str | Schedule = 0.5,
+        actor_learning_rate: float | str | Schedule = 50.0,
+        gamma: float = 0.9,
+        trace_lambda: float = 0.9,
+        actor_trace_lambda: float | None = None,
+        trace_mode: TraceMode = "conjugate",
+        beta_rule: BetaRule = "PR",
+        lambda_max: float = 0.9,
+        actor_update: ActorUpdate = "winner",
+        rho: float = 1.0,
+        exploration_fraction: float = 0.5,
+        exploration_initial_eps: float = 0.3,
+        exploration_final_eps: float = 0.05,
+        learning_enabled: bool = True,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+    ) -> None:
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+        )
+        if self.env is not None:
+            if not isinstance(self.action_space, spaces.Discrete):
+                raise ValueError(
+                    f"SelfReflectAC needs a Discrete action space (one actor unit per action), got {self.action_space}"
+                )
+            if self.n_envs != 1:
+                raise ValueError(
+                    "SelfReflectAC trains on one environment (its traces belong to one episode), "
+                    f"got n_envs={self.n_envs}"
+                )
+        self.actor_learning_rate = actor_learning_rate
+        self.gamma = gamma
+        self.trace_lambda = trace_lambda
+        self.actor_trace_lambda = actor_trace_lambda
+        self.trace_mode = trace_mode
+        self.beta_rule = beta_rule
+        self.lambda_max = lambda_max
+        self.actor_update = actor_update
+        self.rho = rho
+        self.exploration_fraction = exploration_fraction
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.learning_enabled = learning_enabled
+        self.exploration_rate = exploration_initial_eps
+        self.episode_history: list[EpisodeRecord] = []
+        self.n_reflected = 0
+        self.n_rewound = 0
+        self._rng = np.random.default_rng(seed)
+        self._episode_length = 0
+        self._episode_return = 0.0
+        self._decision_pending = False
+        if _init_setup_model:
+            self._setup_model()
+
+    def _validate_hyperparameters(self) -> None:
+        checks = {
+            "gamma": self.gamma,
+            "trace_lambda": self.trace_lambda,
+            "lambda_max": self.lambda_max,
+            "exploration_fraction": self.exploration_fraction,
+            "exploration_initial_eps": self.exploration_initial_eps,
+            "exploration_final_eps": self.exploration_final_eps,
+        }
+        if self.actor_trace_lambda is not None:
+            checks["actor_trace_lambda"] = self.actor_trace_lambda
+        for name, value in checks.items():
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name}={value!r} is out of range: it must lie in [0, 1]")
+        if self.actor_update not in ACTOR_UPDATES:
+            raise ValueError(f"actor_update={self.actor_update!r} is unknown; expected one of {ACTOR_UPDATES}")
+        if not self.rho > 0:
+            raise ValueError(f"rho={self.rho!r} must be > 0 (rewind divides by it)")
+
+    def _setup_model(self) -> None:
+        self._validate_hyperparameters()
+        self.lr_schedule = as_schedule(self.learning_rate, "learning_rate")
+        self.actor_lr_schedule = as_schedule(self.actor_learning_rate, "actor_learning_rate")
+        self.exploration_schedule = LinearSchedule(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
+        )
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        self._critic_params = self.policy.critic_parameters()
+        self._actor_params = self.policy.actor_parameters()
+        n_critic = sum(p.numel() for p in self._critic_params)
+        n_actor = sum(p.numel() for p in self._actor_params)
+        actor_lambda = self.trace_lambda if self.actor_trace_lambda is None else self.actor_trace_lambda
+        trace_options = dict(mode=self.trace_mode, beta_rule=self.beta_rule, lambda_max=self.lambda_max)
+        self.critic_trace = EligibilityTrace(
+            n_critic, self.gamma, self.trace_lambda, device=self.device, **trace_options
+        )
+        self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, device=self.device, **trace_options)
+        self.critic_learning_trace = th.zeros(n_critic, device=self.device)
+        self.actor_learning_trace = th.zeros(n_actor, device=self.device)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_critic_params", "_actor_params"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        trace_tensors = [
+            f"{trace}.{tensor}"
+            for trace in ("critic_trace", "actor_trace")
+            for tensor in ("trace", "prev_gradient", "prev_direction")
+        ]
+        return ["policy"], [*trace_tensors, "critic_learning_trace", "actor_learning_trace"]
+
+    # --- acting -----------------------------------------------------------------------------
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        The winner of the actor layer, or with probability ε (``deterministic=False``) a random action.
+
+        :param observation: the input observation (one or a batch)
+        :param state: unused (no recurrent state)
+        :param episode_start: unused
+        :param deterministic: greedy: always the winner
+        :return: the action(s) and ``None``
+        """
+        actions, state = self.policy.predict(observation, state, episode_start, deterministic)
+        if not deterministic:
+            n_actions = self.policy.n_actions
+            if np.ndim(actions) == 0:
+                if self._rng.random() < self.exploration_rate:
+                    actions = np.array(self._rng.integers(n_actions))
+            else:
+                explore = self._rng.random(len(actions)) < self.exploration_rate
+                actions = np.where(explore, self._rng.integers(n_actions, size=len(actions)), actions)
+        return actions, state
+
+    def _obs_tensor(self, observation: np.ndarray) -> th.Tensor:
+        return self.policy.obs_to_tensor(observation)[0]
+
+    # --- learning ---------------------------------------------------------------------------
+
+    def learn(
+        self: SelfSelfReflectAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "SelfReflectAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfSelfReflectAC:
+        """
+        Learn online for ``total_timesteps`` environment steps.
+
+        :param total_timesteps: number of environment steps
+        :param callback: callback(s) called after every step, e.g. :class:`SelfReflectionCallback`
+        :param log_interval: dump the logs every this many episodes
+        :param tb_log_name: name of the TensorBoard run
+        :param reset_num_timesteps: restart the step counter (and the environment)
+        :param progress_bar: show a progress bar (needs tqdm and rich)
+        :return: the trained model
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        callback.on_rollout_start()
+        while self.num_timesteps < total_timesteps:
+            if not self._learning_step(callback, log_interval):
+                break
+        callback.on_rollout_end()
+        callback.on_training_end()
+        return self
+
+    def _learning_step(self, callback: BaseCallback, log_interval: int | None) -> bool:
+        """One environment step and its online update; returns whether training goes on."""
+        assert self.env is not None and self._last_obs is not None and self._last_episode_starts is not None
+        if self._last_episode_starts[0]:
+            self._begin_episode()
+        self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        learning = self.learning_enabled
+        obs_tensor = self._obs_tensor(self._last_obs)
+
+        if learning:
+            action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor)
+        else:
+            with th.no_grad():
+                action = int(self.policy.q_values(obs_tensor).argmax(dim=1).item())
+
+        new_obs, rewards, dones, infos = self.env.step(np.array([action]))
+        self.num_timesteps += 1
+        reward = float(rewards[0])
+        done = bool(dones[0])
+        info = infos[0]
+        truncated = bool(info.get("TimeLimit.truncated", False))
+        self._check_finite(reward, new_obs, info.get("terminal_observation"))
+
+        if learning:
+            if done and not truncated:
+                next_value = 0.0
+            else:
+                next_obs = info["terminal_observation"] if done else new_obs
+                with th.no_grad():
+                    next_value = float(self.policy.predict_values(self._obs_tensor(next_obs)).item())
+            td_error = reward + self.gamma * next_value - value
+            self._update(critic_gradient, actor_gradient, td_error)
+
+        self._episode_length += 1
+        self._episode_return += reward
+        self._update_info_buffer(infos, dones)
+        if done:
+            self._end_episode(info, truncated, learning)
+        self._last_obs = new_obs
+        self._last_episode_starts = dones
+
+        callback.update_locals(locals())
+        continue_training = callback.on_step()
+        if done and log_interval and self._episode_num % log_interval == 0:
+            self.dump_logs()
+        return continue_training
+
+    def _act_with_gradients(self, obs_tensor: th.Tensor) -> tuple[int, float, th.Tensor, th.Tensor]:
+        """Choose the action and take ∇V(s) for both parameter groups in one backward pass."""
+        q_values = self.policy.q_values(obs_tensor)
+        if self._rng.random() < self.exploration_rate:
+            action = int(self._rng.integers(self.policy.n_actions))
+        else:
+            action = int(q_values.detach().argmax(dim=1).item())
+        if self.actor_update == "winner":
+            # Same forward values, but the gradient reaches θ through the winning unit only.
+            mask = nn.functional.one_hot(th.tensor([action]), self.policy.n_actions).to(q_values)
+            q_values = q_values.detach() + mask * (q_values - q_values.detach())
+        value = self.policy.value_from_q(q_values)[0]
+        gradients = th.autograd.grad(value, self._critic_params + self._actor_params)
+        n_critic = len(self._critic_params)
+        return action, float(value.item()), _flat(gradients[:n_critic]), _flat(gradients[n_critic:])
+
+    def _update(self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float) -> None:
+        """Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, applied at once and added to the learning traces."""
+        critic_trace = self.critic_trace.step(critic_gradient, td_error)
+        actor_trace = self.actor_trace.step(actor_gradient, td_error)
+        critic_step = (self.lr_schedule(self._current_progress_remaining) * td_error) * critic_trace
+        actor_step = (self.actor_lr_schedule(self._current_progress_remaining) * td_error) * actor_trace
+        self._add_to(self._critic_params, critic_step)
+        self._add_to(self._actor_params, actor_step)
+        self.critic_learning_trace += critic_step
+        self.actor_learning_trace += actor_step
+        self._n_updates += 1
+        self.logger.record_mean("train/td_error", td_error)
+        self.logger.record_mean("train/td_error_abs", abs(td_error))
+        self.logger.record_mean("train/lambda_critic", self.critic_trace.lambda_t)
+        self.logger.record_mean("train/lambda_actor", self.actor_trace.lambda_t)
+        if self.trace_mode == "conjugate":
+            self.logger.record_mean("train/beta_critic", self.critic_trace.beta)
+            self.logger.record_mean("train/beta_actor", self.actor_trace.beta)
+
+    @staticmethod
+    def _add_to(params: list[nn.Parameter], flat_step: th.Tensor) -> None:
+        offset = 0
+        for param in params:
+            n = param.numel()
+            param.data.add_(flat_step[offset : offset + n].view_as(param))
+            offset += n
+
+    @staticmethod
+    def _set(params: list[nn.Parameter], flat_values: th.Tensor) -> None:
+        offset = 0
+        for param in params:
+            n = param.numel()
+            param.data.copy_(flat_values[offset : offset + n].view_as(param))
+            offset += n
+
+    def _check_finite(self, reward: float, observation: np.ndarray, terminal_observation: Any) -> None:
+        if not np.isfinite(reward):
+            raise ValueError(f"non-finite reward {reward} at step {self.num_timesteps} (episode {self._episode_num})")
+        for name, obs in (("observation", observation), ("terminal observation", terminal_observation)):
+            if obs is not None and np.issubdtype(np.asarray(obs).dtype, np.floating) and not np.isfinite(obs).all():
+                raise ValueError(
+                    f"non-finite {name} at step {self.num_timesteps} (episode {self._episode_num}): "
+                    f"NaN or inf in {np.asarray(obs).ravel()[:8]}..."
+                )
+
+    # --- episodes and self-reflection ---------------------------------------------------------
+
+    def _begin_episode(self) -> None:
+        """Traces and learning traces start from zero with each episode."""
+        self.critic_trace.reset()
+        self.actor_trace.reset()
+        self.critic_learning_trace.zero_()
+        self.actor_learning_trace.zero_()
+        self._episode_length = 0
+        self._episode_return = 0.0
+        self._decision_pending = False
+
+    def _end_episode(self, info: dict[str, Any], truncated: bool, learned: bool) -> None:
+        success = info.get("is_success")
+        self.episode_history.append(
+            EpisodeRecord(
+                index=len(self.episode_history),
+                length=self._episode_length,
+                episode_return=self._episode_return,
+                success=bool(not truncated if success is None else success),
+                truncated=truncated,
+                learned=learned,
+                end_timestep=self.num_timesteps,
+            )
+        )
+        self._episode_num += 1
+        self._decision_pending = learned
+
+    @property
+    def decision_pending(self) -> bool:
+        """Whether the last episode ended with learning on and was neither reflected nor rewound yet."""
+        return self._decision_pending
+
+    def reflect(self) -> None:
+        """
+        Learn the last episode again (eq. 17): w ← ρ w + L_w, θ ← ρ θ + L_θ. Clears its learning traces.
+        """
+        self._decide("reflect")
+
+    def rewind(self) -> None:
+        """
+        Forget the last episode (eq. 18): w ← (w − L_w)/ρ, θ ← (θ − L_θ)/ρ. With ρ = 1 the parameters
+        return to their values at the start of the episode. Clears its learning traces.
+        """
+        self._decide("rewind")
+
+    def _decide(self, decision: Literal["reflect", "rewind"]) -> None:
+        if not self._decision_pending:
+            raise RuntimeError(
+                f"cannot {decision}: no finished learning episode is waiting for a decision "
+                "(call it at the end of an episode, once)"
+            )
+        with th.no_grad():
+            for params, learning_trace in (
+                (self._critic_params, self.critic_learning_trace),
+                (self._actor_params, self.actor_learning_trace),
+            ):
+                flat = _flat([p.data for p in params])
+                if decision == "reflect":
+                    new = self.rho * flat + learning_trace
+                else:
+                    new = (flat - learning_trace) / self.rho
+                self._set(params, new)
+                learning_trace.zero_()
+        if decision == "reflect":
+            self.n_reflected += 1
+        else:
+            self.n_rewound += 1
+        self.episode_history[-1].decision = decision
+        self._decision_pending = False
+
+    # --- logging ------------------------------------------------------------------------------
+
+    def dump_logs(self) -> None:
+        """Write the training statistics to the logger (every ``log_interval`` episodes)."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        self.logger.record("time/episodes", self._episode_num, exclude="tensorboard")
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        if self.ep_success_buffer:
+            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+        self.logger.record("train/learning_rate", self.lr_schedule(self._current_progress_remaining))
+        self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        with th.no_grad():
+            self.logger.record("train/critic_param_norm", float(_flat(self._critic_params).norm()))
+            self.logger.record("train/actor_param_norm", float(_flat(self._actor_params).norm()))
+        self.logger.record("train/critic_trace_norm", float(self.critic_trace.trace.norm()))
+        self.logger.record("train/actor_trace_norm", float(self.actor_trace.trace.norm()))
+        self.logger.record("reflection/reflected", self.n_reflected)
+        self.logger.record("reflection/rewound", self.n_rewound)
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)

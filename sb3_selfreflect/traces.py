@@ -1,0 +1,147 @@
+"""
+Eligibility traces of one parameter group: accumulating (fixed λ) or conjugate-gradient (λ_t from β_t).
+
+The conjugate form follows the paper's eq. (7), (11), (12): the squared TD error
+Err² = δ² has the gradient g_t = −2 δ_t ∇V(s_t); a conjugate-gradient rule gives β_t; the trace
+decays by γλ_t with λ_t = β_t / (γ |δ_t|), bounded to [0, λ_max] (unbounded, the implied λ_t is
+negative or far above 1 most of the time). ``docs/ALGORITHM.md`` writes the whole step out.
+"""
+
+from collections.abc import Callable
+from typing import Literal
+
+import torch as th
+
+TraceMode = Literal["accumulating", "conjugate"]
+BetaRule = Literal["PR", "FR", "HS"]
+TRACE_MODES: tuple[str, ...] = ("accumulating", "conjugate")
+
+# Denominators below this are treated as zero: β falls back to 0 (a steepest-descent restart).
+_TINY = 1e-12
+
+
+def beta_polak_ribiere(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
+    """
+    PR+: max(0, (g_t − g_{t−1})ᵀ g_t / g_{t−1}ᵀ g_{t−1}).
+
+    :param gradient: g_t
+    :param prev_gradient: g_{t−1}
+    :param prev_direction: p_{t−1} (unused by this rule)
+    :return: β_t
+    """
+    denominator = float(prev_gradient.dot(prev_gradient))
+    if denominator <= _TINY:
+        return 0.0
+    return max(0.0, float((gradient - prev_gradient).dot(gradient)) / denominator)
+
+
+def beta_fletcher_reeves(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
+    """
+    FR: g_tᵀ g_t / g_{t−1}ᵀ g_{t−1}.
+
+    :param gradient: g_t
+    :param prev_gradient: g_{t−1}
+    :param prev_direction: p_{t−1} (unused by this rule)
+    :return: β_t
+    """
+    denominator = float(prev_gradient.dot(prev_gradient))
+    if denominator <= _TINY:
+        return 0.0
+    return float(gradient.dot(gradient)) / denominator
+
+
+def beta_hestenes_stiefel(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
+    """
+    HS: (g_t − g_{t−1})ᵀ g_t / (g_t − g_{t−1})ᵀ p_{t−1}.
+
+    :param gradient: g_t
+    :param prev_gradient: g_{t−1}
+    :param prev_direction: p_{t−1}
+    :return: β_t
+    """
+    change = gradient - prev_gradient
+    denominator = float(change.dot(prev_direction))
+    if abs(denominator) <= _TINY:
+        return 0.0
+    return float(change.dot(gradient)) / denominator
+
+
+BETA_RULES: dict[str, Callable[[th.Tensor, th.Tensor, th.Tensor], float]] = {
+    "PR": beta_polak_ribiere,
+    "FR": beta_fletcher_reeves,
+    "HS": beta_hestenes_stiefel,
+}
+
+
+class EligibilityTrace:
+    """
+    The eligibility trace e of one parameter group (the critic's w or the actor's θ), as a flat vector.
+
+    Each step: ``e ← γλ_t e + ∇V(s_t)``. With ``mode="accumulating"`` λ_t = ``trace_lambda``; with
+    ``mode="conjugate"`` λ_t = clip(β_t / (γ|δ_t|), 0, ``lambda_max``) and the conjugate direction
+    p_t = −g_t + β_t p_{t−1} is carried for the Hestenes–Stiefel rule.
+
+    :param size: number of parameters in the group
+    :param gamma: discount factor γ
+    :param trace_lambda: λ of the accumulating trace
+    :param mode: ``"accumulating"`` or ``"conjugate"``
+    :param beta_rule: ``"PR"`` (Polak–Ribière, clipped at 0), ``"FR"`` (Fletcher–Reeves) or ``"HS"``
+        (Hestenes–Stiefel); conjugate mode only
+    :param lambda_max: upper bound of the conjugate λ_t
+    :param device: torch device of the vectors
+    """
+
+    def __init__(
+        self,
+        size: int,
+        gamma: float,
+        trace_lambda: float,
+        mode: TraceMode = "accumulating",
+        beta_rule: BetaRule = "PR",
+        lambda_max: float = 1.0,
+        device: th.device | str = "cpu",
+    ) -> None:
+        if mode not in TRACE_MODES:
+            raise ValueError(f"trace_mode={mode!r} is unknown; expected one of {TRACE_MODES}")
+        if beta_rule not in BETA_RULES:
+            raise ValueError(f"beta_rule={beta_rule!r} is unknown; expected one of {tuple(BETA_RULES)}")
+        self.gamma = gamma
+        self.trace_lambda = trace_lambda
+        self.mode = mode
+        self.beta_rule = beta_rule
+        self.lambda_max = lambda_max
+        self._beta_fn = BETA_RULES[beta_rule]
+        self.trace = th.zeros(size, device=device)
+        self.prev_gradient = th.zeros(size, device=device)
+        self.prev_direction = th.zeros(size, device=device)
+        # Values of the last step, for logging.
+        self.beta = 0.0
+        self.lambda_t = trace_lambda if mode == "accumulating" else 0.0
+
+    def reset(self) -> None:
+        """Zero the trace and the conjugate-gradient memory (start of an episode)."""
+        self.trace.zero_()
+        self.prev_gradient.zero_()
+        self.prev_direction.zero_()
+        self.beta = 0.0
+
+    def step(self, value_gradient: th.Tensor, td_error: float) -> th.Tensor:
+        """
+        Decay the trace and add the gradient of this step.
+
+        :param value_gradient: ∇V(s_t) with respect to this group, flat
+        :param td_error: δ_t of this step (used by the conjugate mode)
+        :return: the updated trace e_t (the object's own tensor, updated in place)
+        """
+        if self.mode == "accumulating":
+            decay = self.gamma * self.trace_lambda
+        else:
+            gradient = -2.0 * td_error * value_gradient
+            beta = self._beta_fn(gradient, self.prev_gradient, self.prev_direction)
+            scale = self.gamma * abs(td_error)
+            self.lambda_t = min(max(beta / max(scale, _TINY), 0.0), self.lambda_max)
+            decay = self.gamma * self.lambda_t
+            self.prev_direction.mul_(beta).sub_(gradient)
+            self.prev_gradient.copy_(gradient)
+            self.beta = beta
+        return self.trace.mul_(decay).add_(value_gradient)

@@ -1,0 +1,214 @@
+"""The algorithm's numbers against independent computations: closed forms, numpy, finite differences."""
+
+import numpy as np
+import pytest
+import torch as th
+from helpers import ScriptedFeatureEnv, reference_beta, reference_episode, sigmoid
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC
+
+K, A = 5, 3
+
+
+def scripted_episode(seed: int = 0, steps: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0, 1, (steps + 1, K)), np.array([0.05, -0.1, 0.2, 0.9, 0.3][:steps])
+
+
+class Recorder(BaseCallback):
+    """Keeps δ, traces and parameters after every step."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps: list[dict] = []
+
+    def _on_step(self) -> bool:
+        policy = self.model.policy
+        self.steps.append(
+            dict(
+                action=int(self.locals["action"]),
+                delta=self.locals["td_error"],
+                e_w=self.model.critic_trace.trace.numpy().copy(),
+                e_theta=self.model.actor_trace.trace.numpy().reshape(A, K).copy(),
+                w=policy.critic_net.weight.detach().numpy().ravel().copy(),
+                theta=policy.actor_layer().weight.detach().numpy().copy(),
+                lambda_critic=self.model.critic_trace.lambda_t,
+                lambda_actor=self.model.actor_trace.lambda_t,
+            )
+        )
+        return True
+
+
+def make_model(env: ScriptedFeatureEnv, **kwargs) -> SelfReflectAC:
+    defaults = dict(
+        learning_rate=0.7,
+        actor_learning_rate=3.0,
+        gamma=0.9,
+        trace_lambda=0.8,
+        exploration_initial_eps=0.0,
+        exploration_final_eps=0.0,
+        seed=3,
+        policy_kwargs=dict(actor_init_std=0.5, critic_init=0.8),
+    )
+    return SelfReflectAC("BlendedPolicy", env, **{**defaults, **kwargs})
+
+
+def test_closed_form_gradients_equal_autograd() -> None:
+    env = ScriptedFeatureEnv(*scripted_episode())
+    model = make_model(env)
+    policy = model.policy
+    obs = th.as_tensor(env.features[1:2])
+    q, v = policy(obs)
+    grad_w, grad_theta = th.autograd.grad(v[0], [policy.critic_net.weight, policy.actor_layer().weight])
+    qn, vn, wn, fn = q.detach().numpy()[0], v.item(), policy.critic_net.weight.detach().numpy()[0], env.features[1]
+    np.testing.assert_allclose(grad_w.numpy()[0], vn * (1 - vn) * qn, rtol=1e-5)
+    expected = (vn * (1 - vn) * wn * qn * (1 - qn))[:, None] * fn[None, :]
+    np.testing.assert_allclose(grad_theta.numpy(), expected, rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("actor_update", ["winner", "all"])
+def test_algorithm_gradients_mask_the_winner_only(actor_update: str) -> None:
+    env = ScriptedFeatureEnv(*scripted_episode())
+    model = make_model(env, actor_update=actor_update)
+    obs = th.as_tensor(env.features[:1])
+    action, value, grad_w, grad_theta = model._act_with_gradients(obs)
+    policy = model.policy
+    q = policy.q_values(obs).detach().numpy()[0]
+    w = policy.critic_net.weight.detach().numpy()[0]
+    full = (value * (1 - value) * w * q * (1 - q))[:, None] * env.features[0][None, :]
+    if actor_update == "winner":
+        full[np.arange(A) != action] = 0.0
+    assert action == int(np.argmax(q))
+    np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), full, rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(grad_w.numpy(), value * (1 - value) * q, rtol=1e-5)
+
+
+@pytest.mark.parametrize("critic_activation", ["sigmoid", "linear"])
+def test_hidden_layer_gradients_match_finite_differences(critic_activation: str) -> None:
+    th.manual_seed(0)
+    space = ScriptedFeatureEnv(*scripted_episode()).observation_space
+    policy = BlendedPolicy(
+        space,
+        ScriptedFeatureEnv(*scripted_episode()).action_space,
+        net_arch=[4, 3],
+        with_bias=True,
+        critic_activation=critic_activation,
+        actor_init_std=0.7,
+    ).double()
+    obs = th.as_tensor(np.random.default_rng(1).uniform(0, 1, (1, K)))
+    params = list(policy.parameters())
+
+    def value() -> th.Tensor:
+        # The features extractor casts to float32: go around it to differentiate in float64.
+        return policy.value_from_q(policy.actor_net(obs))[0]
+
+    grads = th.autograd.grad(value(), params)
+    eps = 1e-6
+    for param, grad in zip(params, grads):
+        flat = param.data.view(-1)
+        numeric = np.empty(flat.numel())
+        for i in range(flat.numel()):
+            original = flat[i].item()
+            flat[i] = original + eps
+            up = value().item()
+            flat[i] = original - eps
+            down = value().item()
+            flat[i] = original
+            numeric[i] = (up - down) / (2 * eps)
+        np.testing.assert_allclose(grad.view(-1).numpy(), numeric, rtol=1e-5, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("mode", "beta_rule", "truncate", "actor_update"),
+    [
+        ("accumulating", "PR", False, "winner"),
+        ("accumulating", "PR", True, "all"),
+        ("conjugate", "PR", False, "winner"),
+        ("conjugate", "FR", False, "winner"),
+        ("conjugate", "HS", True, "winner"),
+        ("conjugate", "HS", False, "all"),
+    ],
+)
+def test_episode_matches_numpy_reference(mode: str, beta_rule: str, truncate: bool, actor_update: str) -> None:
+    features, rewards = scripted_episode(seed=7)
+    env = ScriptedFeatureEnv(features, rewards, truncate=truncate)
+    model = make_model(env, trace_mode=mode, beta_rule=beta_rule, lambda_max=0.95, actor_update=actor_update)
+    theta0 = model.policy.actor_layer().weight.detach().numpy().copy()
+    w0 = model.policy.critic_net.weight.detach().numpy().ravel().copy()
+    recorder = Recorder()
+    model.learn(len(rewards), callback=recorder)
+    expected = reference_episode(
+        theta0,
+        w0,
+        features,
+        rewards,
+        truncate,
+        gamma=0.9,
+        alpha_w=0.7,
+        alpha_theta=3.0,
+        mode=mode,
+        lam=0.8,
+        beta_rule=beta_rule,
+        lambda_max=0.95,
+        winner=actor_update == "winner",
+    )
+    assert len(recorder.steps) == len(expected) == 4
+    lambdas = []
+    for got, want in zip(recorder.steps, expected):
+        assert got["action"] == want["action"]
+        for key in ("delta", "e_w", "e_theta", "w", "theta", "lambda_critic", "lambda_actor"):
+            np.testing.assert_allclose(got[key], want[key], rtol=2e-4, atol=1e-6, err_msg=key)
+        lambdas.append(got["lambda_critic"])
+    if mode == "conjugate":
+        # The first step of an episode has no previous gradient: β = 0, so λ = 0; later ones move.
+        assert lambdas[0] == 0.0
+        assert any(0.0 < lam <= 0.95 for lam in lambdas[1:])
+
+
+@pytest.mark.parametrize("rule", ["PR", "FR", "HS"])
+def test_beta_rules_equal_reference(rule: str) -> None:
+    rng = np.random.default_rng(5)
+    trace = EligibilityTrace(6, gamma=0.9, trace_lambda=0.5, mode="conjugate", beta_rule=rule, lambda_max=1.0)
+    g_prev = p_prev = np.zeros(6)
+    for _ in range(6):
+        grad, delta = rng.normal(size=6), rng.normal()
+        trace.step(th.as_tensor(grad, dtype=th.float32), delta)
+        g = -2 * delta * grad
+        beta = reference_beta(rule, g, g_prev, p_prev)
+        assert trace.beta == pytest.approx(beta, rel=1e-4, abs=1e-6)
+        lam = float(np.clip(beta / (0.9 * abs(delta)), 0.0, 1.0))
+        assert trace.lambda_t == pytest.approx(lam, rel=1e-4, abs=1e-6)
+        g_prev, p_prev = g, -g + beta * p_prev
+
+
+def test_conjugate_lambda_is_bounded_on_random_data() -> None:
+    rng = np.random.default_rng(0)
+    trace = EligibilityTrace(10, gamma=0.95, trace_lambda=0.0, mode="conjugate", beta_rule="HS", lambda_max=0.8)
+    raw, bounded = [], []
+    g_prev = p_prev = np.zeros(10)
+    for _ in range(300):
+        grad, delta = rng.normal(size=10), rng.normal()
+        trace.step(th.as_tensor(grad, dtype=th.float32), delta)
+        g = -2 * delta * grad
+        beta = reference_beta("HS", g, g_prev, p_prev)
+        raw.append(beta / (0.95 * abs(delta)))
+        bounded.append(trace.lambda_t)
+        g_prev, p_prev = g, -g + beta * p_prev
+    # Unbounded, the implied λ leaves [0, 1] often; bounded, it never leaves [0, λ_max].
+    assert np.mean((np.array(raw) < 0) | (np.array(raw) > 1)) > 0.3
+    assert min(bounded) >= 0.0 and max(bounded) <= 0.8
+
+
+def test_accumulating_trace_is_geometric_sum() -> None:
+    trace = EligibilityTrace(3, gamma=0.9, trace_lambda=0.5, mode="accumulating")
+    grads = [np.array([1.0, 0, 0]), np.array([0, 2.0, 0]), np.array([0, 0, 4.0])]
+    for grad in grads:
+        out = trace.step(th.as_tensor(grad, dtype=th.float32), td_error=0.3)
+    np.testing.assert_allclose(out.numpy(), [0.45**2, 2 * 0.45, 4.0], rtol=1e-6)
+    trace.reset()
+    assert trace.trace.abs().sum() == 0
+
+
+def test_sigmoid_reference_sanity() -> None:
+    assert sigmoid(np.array([0.0]))[0] == 0.5

@@ -1,0 +1,18 @@
+"""The README's Python example runs as written."""
+
+import os
+import re
+from pathlib import Path
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_readme_quick_start_runs(tmp_path, monkeypatch) -> None:
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "the README has no Python example"
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)
+    assert (tmp_path / "grid_homing_selfreflect.zip").exists()
+    assert any(name.startswith("SelfReflectAC_") for name in os.listdir(tmp_path / "runs"))
+    assert int(namespace["action"]) in (0, 1, 2)

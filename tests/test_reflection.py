@@ -1,0 +1,177 @@
+"""Learning traces, reflect and rewind (eq. 17, 18), and the decisions of SelfReflectionCallback."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from helpers import ScriptedFeatureEnv
+from stable_baselines3 import A2C
+
+import envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect import EpisodeRecord, PaperRule, SelfReflectAC, SelfReflectionCallback
+
+
+def record(index: int, length: int, success: bool = True) -> EpisodeRecord:
+    return EpisodeRecord(index, length, 0.0, success, not success, True, 0)
+
+
+def history(lengths: list[int], failed: tuple[int, ...] = ()) -> list[EpisodeRecord]:
+    return [record(i, n, i not in failed) for i, n in enumerate(lengths)]
+
+
+def decide(rule: PaperRule, lengths: list[int], failed: tuple[int, ...] = ()) -> list:
+    episodes = history(lengths, failed)
+    return [rule(episode, episodes[:i]) for i, episode in enumerate(episodes)]
+
+
+def test_paper_rule_on_a_scripted_sequence() -> None:
+    lengths = [80, 60, 70, 55, 90, 500, 40, 58, 95, 45]
+    # 70 <= 2nd-smallest(60, 80); 55 <= 70; 90 is the longest after 4 episodes; 500 failed;
+    # 40 <= 60; 58 > 55; 95 neither; 45 <= 55.
+    expected = [None, None, "reflect", "reflect", "rewind", "rewind", "reflect", None, None, "reflect"]
+    assert decide(PaperRule(rewind_after=4), lengths, failed=(5,)) == expected
+
+
+def test_rewind_waits_for_rewind_after_episodes() -> None:
+    lengths = [100, 200, 300, 400, 500, 600]
+    assert decide(PaperRule(rewind_after=3), lengths) == [None, None, None, "rewind", "rewind", "rewind"]
+    assert decide(PaperRule(rewind_after=0), [100, 200]) == [None, "rewind"]
+
+
+def test_rewind_of_failures_waits_for_a_first_success_unless_told() -> None:
+    lengths = [500, 500, 500, 30, 500]
+    failed = (0, 1, 2, 4)
+    assert decide(PaperRule(rewind_after=1), lengths, failed) == [None, None, None, "reflect", "rewind"]
+    literal = PaperRule(rewind_after=1, rewind_needs_success=False)
+    assert decide(literal, lengths, failed) == [None, "rewind", "rewind", "reflect", "rewind"]
+
+
+def test_history_window_forgets_an_early_long_episode() -> None:
+    # The paper's episode 22: not rewound because stage one held longer episodes.
+    lengths = [400, 300, 60, 50, 40, 45, 120]
+    assert decide(PaperRule(rewind_after=2), lengths)[-1] is None
+    assert decide(PaperRule(rewind_after=2, history_window=4), lengths)[-1] == "rewind"
+
+
+def test_paper_rule_rejects_bad_settings() -> None:
+    with pytest.raises(ValueError, match="rewind_after"):
+        PaperRule(rewind_after=-1)
+    with pytest.raises(ValueError, match="history_window"):
+        PaperRule(history_window=1)
+
+
+def episode_env(steps: int = 6) -> ScriptedFeatureEnv:
+    rng = np.random.default_rng(2)
+    return ScriptedFeatureEnv(rng.uniform(0, 1, (steps + 1, 4)), rng.uniform(-0.2, 0.5, steps))
+
+
+def model_on(env: gym.Env, **kwargs) -> SelfReflectAC:
+    return SelfReflectAC(
+        "BlendedPolicy",
+        env,
+        learning_rate=0.8,
+        actor_learning_rate=5.0,
+        exploration_initial_eps=0.0,
+        exploration_final_eps=0.0,
+        seed=0,
+        policy_kwargs=dict(actor_init_std=0.3),
+        **kwargs,
+    )
+
+
+def parameters(model: SelfReflectAC) -> np.ndarray:
+    return th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).numpy().copy()
+
+
+def test_rewind_with_rho_one_restores_the_start_of_episode() -> None:
+    model = model_on(episode_env())
+    start = parameters(model)
+    model.learn(6, callback=SelfReflectionCallback(decision_fn=lambda episode, past: "rewind"))
+    assert model.n_rewound == 1 and model.episode_history[0].decision == "rewind"
+    after = parameters(model)
+    assert np.abs(after - start).max() < 1e-6
+    assert model.critic_learning_trace.abs().sum() == 0
+
+
+@pytest.mark.parametrize("rho", [1.0, 0.9])
+def test_reflect_adds_exactly_the_learning_trace(rho: float) -> None:
+    model = model_on(episode_env(), rho=rho)
+    start = parameters(model)
+    model.learn(6)
+    end = parameters(model)
+    # The learning traces hold the sum of the episode's updates, i.e. end − start.
+    critic = th.cat([p.detach().reshape(-1) for p in model.policy.critic_parameters()]).numpy()
+    critic_start = start[-critic.size :]
+    np.testing.assert_allclose(model.critic_learning_trace.numpy(), critic - critic_start, atol=1e-6)
+    np.testing.assert_allclose(model.actor_learning_trace.numpy(), (end - start)[: -critic.size], atol=1e-6)
+    assert np.abs(end - start).max() > 1e-3
+    model.reflect()
+    np.testing.assert_allclose(parameters(model), rho * end + (end - start), atol=1e-5)
+    assert model.episode_history[-1].decision == "reflect"
+    with pytest.raises(RuntimeError, match="no finished learning episode"):
+        model.reflect()
+
+
+@pytest.mark.parametrize("rho", [1.0, 0.8])
+def test_rewind_divides_by_rho(rho: float) -> None:
+    model = model_on(episode_env(), rho=rho)
+    start = parameters(model)
+    model.learn(6)
+    end = parameters(model)
+    model.rewind()
+    np.testing.assert_allclose(parameters(model), (end - (end - start)) / rho, atol=1e-5)
+
+
+def test_reflect_before_any_episode_is_an_error() -> None:
+    model = model_on(episode_env())
+    with pytest.raises(RuntimeError, match="cannot rewind"):
+        model.rewind()
+
+
+def test_callback_applies_the_paper_rule_during_training() -> None:
+    model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0", step_reward=0.07), seed=0)
+    seen = []
+
+    def spy(episode: EpisodeRecord, past: list[EpisodeRecord]):
+        decision = PaperRule(rewind_after=3)(episode, past)
+        seen.append((episode.index, episode.length, decision))
+        return decision
+
+    model.learn(3000, callback=SelfReflectionCallback(decision_fn=spy))
+    assert len(seen) == len(model.episode_history) > 10
+    assert [d for _, _, d in seen] == [e.decision for e in model.episode_history]
+    assert model.n_reflected == sum(d == "reflect" for _, _, d in seen) > 0
+    assert model.n_rewound == sum(d == "rewind" for _, _, d in seen)
+
+
+@pytest.mark.parametrize(("allow_reflect", "allow_rewind"), [(True, False), (False, True)])
+def test_ablation_switches(allow_reflect: bool, allow_rewind: bool) -> None:
+    model = model_on(episode_env())
+    callback = SelfReflectionCallback(
+        decision_fn=lambda e, past: "reflect" if e.index % 2 == 0 else "rewind",
+        allow_reflect=allow_reflect,
+        allow_rewind=allow_rewind,
+    )
+    model.learn(24, callback=callback)
+    assert model.n_reflected == (2 if allow_reflect else 0)
+    assert model.n_rewound == (2 if allow_rewind else 0)
+
+
+def test_decision_function_returning_garbage_is_an_error() -> None:
+    model = model_on(episode_env())
+    with pytest.raises(ValueError, match="'forget'"):
+        model.learn(6, callback=SelfReflectionCallback(decision_fn=lambda e, past: "forget"))
+
+
+def test_callback_refuses_other_algorithms() -> None:
+    with pytest.raises(TypeError, match="SelfReflectAC"):
+        A2C("MlpPolicy", gym.make("GridHoming-v0"), n_steps=5).learn(5, callback=SelfReflectionCallback())
+
+
+def test_cool_down_episodes_are_recorded_but_never_decided() -> None:
+    model = model_on(episode_env(), learning_enabled=False)
+    start = parameters(model)
+    model.learn(12, callback=SelfReflectionCallback(decision_fn=lambda e, past: "reflect"))
+    assert [e.learned for e in model.episode_history] == [False, False]
+    assert model.n_reflected == 0
+    np.testing.assert_array_equal(parameters(model), start)

@@ -1,0 +1,258 @@
+"""SelfReflectAC as an SB3 algorithm: runs, callbacks, logging, save/load, bad input."""
+
+import csv
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from helpers import ScriptedFeatureEnv
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.monitor import Monitor
+
+import envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect import BlendedPolicy, SelfReflectAC, SelfReflectionCallback
+
+GRID = dict(step_reward=0.07)
+
+
+def grid(**kwargs) -> gym.Env:
+    return gym.make("GridHoming-v0", **{**GRID, **kwargs})
+
+
+def parameters(model: SelfReflectAC) -> np.ndarray:
+    return th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).numpy().copy()
+
+
+def test_learns_with_non_default_kwargs_and_hidden_layers() -> None:
+    model = SelfReflectAC(
+        "BlendedPolicy",
+        grid(),
+        learning_rate="lin_0.4",
+        actor_learning_rate=lambda progress: 10.0 * progress,
+        gamma=0.8,
+        trace_mode="accumulating",
+        trace_lambda=0.5,
+        actor_trace_lambda=0.3,
+        actor_update="all",
+        rho=0.95,
+        exploration_initial_eps=0.5,
+        policy_kwargs=dict(net_arch=[8], with_bias=True, critic_activation="linear"),
+        seed=1,
+    )
+    before = parameters(model)
+    model.learn(300)
+    assert model.num_timesteps == 300
+    assert not np.allclose(parameters(model), before)
+    assert model.lr_schedule(0.5) == pytest.approx(0.2)
+    assert model.actor_lr_schedule(0.25) == pytest.approx(2.5)
+    assert len(model.policy.actor_parameters()) == 4  # hidden weight and bias, actor weight and bias
+    assert all(np.isfinite(parameters(model)))
+
+
+def test_predict_is_greedy_when_deterministic_and_explores_otherwise() -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, exploration_initial_eps=1.0)
+    obs, _ = grid().reset()
+    winner = int(model.policy.q_values(th.as_tensor(obs)[None]).argmax())
+    assert all(int(model.predict(obs, deterministic=True)[0]) == winner for _ in range(20))
+    model.exploration_rate = 1.0
+    actions = {int(model.predict(obs)[0]) for _ in range(60)}
+    assert actions == {0, 1, 2}
+    batch, _ = model.predict(np.stack([obs, obs]), deterministic=True)
+    assert batch.shape == (2,) and (batch == winner).all()
+
+
+def test_progress_bar_eval_checkpoint_and_max_episodes(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
+    eval_cb = EvalCallback(Monitor(grid()), eval_freq=200, n_eval_episodes=2, log_path=str(tmp_path / "eval"))
+    checkpoint = CheckpointCallback(save_freq=250, save_path=str(tmp_path / "ckpt"), name_prefix="sr")
+    stop = StopTrainingOnMaxEpisodes(max_episodes=7)
+    model.learn(100_000, callback=[eval_cb, checkpoint, stop, SelfReflectionCallback()], progress_bar=True)
+    assert len(model.episode_history) == 7
+    assert model.num_timesteps == sum(e.length for e in model.episode_history) < 100_000
+    assert eval_cb.n_calls == model.num_timesteps and len(eval_cb.evaluations_timesteps) >= 1
+    saved = sorted(p.name for p in (tmp_path / "ckpt").iterdir())
+    assert saved[0] == "sr_250_steps.zip" and len(saved) == model.num_timesteps // 250
+    assert (tmp_path / "eval" / "evaluations.npz").exists()
+
+
+def test_logs_the_training_quantities(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, trace_mode="conjugate")
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(1500, log_interval=1, callback=SelfReflectionCallback())
+    with open(tmp_path / "progress.csv") as file:
+        rows = list(csv.DictReader(file))
+    assert len(rows) == len(model.episode_history)
+    for key in (
+        "train/td_error",
+        "train/lambda_critic",
+        "train/lambda_actor",
+        "train/beta_critic",
+        "train/beta_actor",
+        "train/critic_trace_norm",
+        "train/actor_param_norm",
+        "reflection/reflected",
+        "reflection/rewound",
+        "rollout/ep_len_mean",
+        "rollout/success_rate",
+        "rollout/exploration_rate",
+    ):
+        assert key in rows[0], key
+    lambdas = [float(r["train/lambda_critic"]) for r in rows]
+    assert all(0.0 <= lam <= model.lambda_max for lam in lambdas)
+    assert int(rows[-1]["reflection/reflected"]) == model.n_reflected
+    assert int(rows[-1]["reflection/rewound"]) == model.n_rewound
+    assert float(rows[-1]["rollout/ep_len_mean"]) == pytest.approx(
+        np.mean([e.length for e in model.episode_history]), rel=1e-6
+    )
+
+
+def test_tensorboard_log_and_run_name(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, tensorboard_log=str(tmp_path))
+    model.learn(400, tb_log_name="homing", log_interval=1)
+    runs = [p.name for p in tmp_path.iterdir()]
+    assert runs == ["homing_1"]
+    assert any(f.name.startswith("events.out.tfevents") for f in (tmp_path / "homing_1").iterdir())
+
+
+def test_terminated_does_not_bootstrap_but_truncated_does() -> None:
+    features = np.array([[1.0, 0.0], [0.0, 1.0]])
+    for truncate in (False, True):
+        env = ScriptedFeatureEnv(features, np.array([0.25]), truncate=truncate)
+        model = SelfReflectAC("BlendedPolicy", env, seed=0, exploration_initial_eps=0.0)
+        v_next = model.policy.predict_values(th.as_tensor(features[1:], dtype=th.float32)).item()
+        v_now = model.policy.predict_values(th.as_tensor(features[:1], dtype=th.float32)).item()
+        deltas: list[float] = []
+        model.learn(1, callback=lambda locals_, globals_, out=deltas: out.append(locals_["td_error"]) or True)
+        expected = 0.25 + (model.gamma * v_next if truncate else 0.0) - v_now
+        assert deltas[0] == pytest.approx(expected, abs=1e-6)
+
+
+def test_success_comes_from_is_success_when_present() -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, learning_enabled=False)
+    model.learn(250)
+    assert [e.success for e in model.episode_history] == [False, False]
+    assert all(e.truncated and e.length == 100 for e in model.episode_history)
+    scripted = SelfReflectAC("BlendedPolicy", ScriptedFeatureEnv(np.ones((3, 2)), np.zeros(2)), seed=0)
+    scripted.learn(2)
+    assert scripted.episode_history[0].success  # no is_success: terminated means success
+
+
+def test_learning_disabled_changes_nothing_and_acts_greedily() -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, exploration_initial_eps=1.0, learning_enabled=False)
+    before = parameters(model)
+    model.learn(200)
+    np.testing.assert_array_equal(parameters(model), before)
+    lengths = [e.length for e in model.episode_history]
+    greedy = evaluate_policy(model, grid(), n_eval_episodes=2, return_episode_rewards=True, warn=False)[1]
+    assert lengths == list(greedy)
+
+
+def test_save_load_predicts_and_continues_identically(tmp_path) -> None:
+    kwargs = dict(seed=4, trace_mode="conjugate", beta_rule="HS", exploration_initial_eps=0.3)
+    model = SelfReflectAC("BlendedPolicy", grid(slip_prob=0.2), **kwargs)
+    model.learn(1234, callback=SelfReflectionCallback())
+    model.save(tmp_path / "model.zip")
+    loaded = SelfReflectAC.load(tmp_path / "model.zip")  # no env
+    obs = np.stack([grid().reset()[0] for _ in range(1)] + [np.eye(100, dtype=np.float32)[7]])
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(parameters(model), parameters(loaded))
+    for name in ("critic_learning_trace", "actor_learning_trace"):
+        np.testing.assert_array_equal(getattr(model, name).numpy(), getattr(loaded, name).numpy())
+    for trace in ("critic_trace", "actor_trace"):
+        for tensor in ("trace", "prev_gradient", "prev_direction"):
+            np.testing.assert_array_equal(
+                getattr(getattr(model, trace), tensor).numpy(), getattr(getattr(loaded, trace), tensor).numpy()
+            )
+    assert loaded.episode_history == model.episode_history
+    assert loaded.exploration_rate == model.exploration_rate
+    assert loaded._total_timesteps == model._total_timesteps and loaded.num_timesteps == model.num_timesteps
+
+    # Continue both on identical fresh worlds: same episodes, same parameters.
+    def env():
+        e = grid(slip_prob=0.2)
+        e.reset(seed=99)
+        return e
+
+    model.set_env(env())
+    loaded.set_env(env())
+    model.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
+    loaded.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
+    assert [e.length for e in loaded.episode_history] == [e.length for e in model.episode_history]
+    np.testing.assert_array_equal(parameters(model), parameters(loaded))
+
+
+def test_load_with_overrides_rebuilds_the_schedules(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
+    model.save(tmp_path / "m")
+    loaded = SelfReflectAC.load(tmp_path / "m", env=grid(), learning_rate=0.25, trace_mode="accumulating")
+    assert loaded.learning_rate == 0.25 and loaded.lr_schedule(1.0) == 0.25
+    assert loaded.critic_trace.mode == "accumulating"
+    loaded.learn(50)
+    with pytest.raises(ValueError, match="gamma"):
+        SelfReflectAC.load(tmp_path / "m", gamma=1.5)
+
+
+def test_same_seed_same_run() -> None:
+    runs = []
+    for _ in range(2):
+        model = SelfReflectAC("BlendedPolicy", grid(slip_prob=0.3), seed=11, exploration_initial_eps=0.5)
+        model.learn(800, callback=SelfReflectionCallback())
+        runs.append(([e.length for e in model.episode_history], parameters(model)))
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+class NaNRewardEnv(ScriptedFeatureEnv):
+    def step(self, action: int):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, float("nan") if self.t == 2 else reward, terminated, truncated, info
+
+
+class NaNObservationEnv(ScriptedFeatureEnv):
+    def step(self, action: int):
+        obs, reward, terminated, truncated, info = super().step(action)
+        obs[0] = np.inf if self.t == 3 else obs[0]
+        return obs, reward, terminated, truncated, info
+
+
+@pytest.mark.parametrize(
+    ("env_class", "message"), [(NaNRewardEnv, "reward nan at step 2"), (NaNObservationEnv, "observation at step 3")]
+)
+def test_non_finite_input_names_the_step(env_class, message: str) -> None:
+    env = env_class(np.full((6, 3), 0.5), np.zeros(5))
+    model = SelfReflectAC("BlendedPolicy", env, seed=0)
+    with pytest.raises(ValueError, match=message):
+        model.learn(5)
+
+
+def test_bad_spaces_and_settings_are_named() -> None:
+    with pytest.raises(ValueError, match=r"Discrete action space.*Box"):
+        SelfReflectAC("BlendedPolicy", gym.make("Pendulum-v1"))
+    with pytest.raises(ValueError, match="Discrete action space"):
+        BlendedPolicy(spaces.Box(0, 1, (3,)), spaces.MultiDiscrete([2, 2]))
+    with pytest.raises(ValueError, match="n_envs=2"):
+        SelfReflectAC("BlendedPolicy", make_vec_env("GridHoming-v0", n_envs=2))
+    for kwargs, message in (
+        (dict(trace_mode="replacing"), "trace_mode='replacing'"),
+        (dict(beta_rule="DY"), "beta_rule='DY'"),
+        (dict(gamma=1.2), "gamma=1.2"),
+        (dict(trace_lambda=-0.1), "trace_lambda=-0.1"),
+        (dict(actor_trace_lambda=2.0), "actor_trace_lambda=2.0"),
+        (dict(lambda_max=1.5), "lambda_max=1.5"),
+        (dict(actor_update="loser"), "actor_update='loser'"),
+        (dict(rho=0.0), "rho=0.0"),
+        (dict(exploration_final_eps=-1.0), "exploration_final_eps"),
+        (dict(learning_rate=-0.1), "learning_rate=-0.1"),
+        (dict(actor_learning_rate="exp_0.1"), "actor_learning_rate='exp_0.1'"),
+        (dict(policy_kwargs=dict(critic_activation="tanh")), "critic_activation='tanh'"),
+        (dict(policy_kwargs=dict(net_arch=[0])), "net_arch"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            SelfReflectAC("BlendedPolicy", grid(), **kwargs)
+    with pytest.raises(ValueError, match="Policy MlpPolicy unknown"):
+        SelfReflectAC("MlpPolicy", grid())
