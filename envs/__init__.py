@@ -7,7 +7,9 @@ The worlds know nothing of the learning algorithm: use them with any RL library.
 from gymnasium.envs.registration import register
 
 from envs.grid_homing import GridHomingEnv
+from envs.visual_homing import VisualHomingEnv
 
 register(id="GridHoming-v0", entry_point="envs.grid_homing:GridHomingEnv", max_episode_steps=100)
+register(id="VisualHoming-v0", entry_point="envs.visual_homing:VisualHomingEnv", max_episode_steps=500)
 
-__all__ = ["GridHomingEnv"]
+__all__ = ["GridHomingEnv", "VisualHomingEnv"]

@@ -1,0 +1,284 @@
+"""VisualHoming-v0: a wheeled robot with a camera must find its way home around a barrier (PyBullet)."""
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.arena import ArenaSpec, build_arena, make_arena
+from envs.bullet import direct_client
+from envs.diff_drive import DiffDriveRobot, RobotSpec
+from envs.oracle import Motion, geodesic_field, shortest_actions
+from envs.topdown import TopDownCanvas
+
+FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+class VisualHomingEnv(gym.Env):
+    """
+    A small LEGO-NXT-like robot (two driven wheels and a caster, ~0.2 m) with a forward camera
+    starts behind a barrier and must reach home, as in the lab of *Self-reflective Deep
+    Reinforcement Learning* (§III). The arena's walls are made of coloured panels and has a
+    landmark in each corner, so that views differ by place and heading; a red-and-white poster
+    hangs on the wall in front of home. PyBullet in DIRECT mode, one client per environment; the
+    robot moves kinematically with contact checks every centimetre, so it never passes a wall.
+
+    ## Action Space
+    ``Discrete(3)``: 0 forward ``forward_step`` metres, 1 turn left ``turn_angle`` degrees, 2 turn
+    right. Loose mechanics: the distance is off by a relative normal error of std
+    ``distance_noise``, the heading drifts by std ``drift_noise`` degrees while driving, and a
+    turn is off by a relative error of std ``turn_noise``.
+
+    ## Observation Space
+    ``Box(0, 255, (image_height, image_width, 3), uint8)``: the camera image (TinyRenderer, no
+    shadows), 160×120 by default.
+
+    ## Rewards
+    ``step_reward`` every step, plus ``turn_reward`` for a turn, ``bump_reward`` when the robot
+    touches a wall or the barrier, ``progress_reward`` × (metres of path distance to home gained this
+    step), and ``goal_reward`` on arriving. Path distance goes around the barrier (it is the
+    shortest free path for the robot's footprint). This is the world's own reward, for baselines
+    that learn from pixels; the paper's visual reward is ``sb3_selfreflect``'s visual-goal wrapper.
+
+    ## Starting State
+    ``start`` of the layout (behind the barrier, facing north) offset by a uniform error of up to
+    ``start_noise`` metres in x and y and ``start_heading_noise`` degrees: "roughly the same
+    position". ``reset(options={"pose": (x, y, heading)})`` starts from a given pose instead.
+
+    ## Episode End
+    Terminated when the robot's centre is within ``goal_radius`` of home (unless
+    ``terminate_on_success=False``, for agents that must decide themselves that they are home);
+    truncated after 500 steps (``max_episode_steps`` at registration).
+
+    ## Info
+    ``pose`` (x, y, heading in radians), ``distance_to_home`` (path distance, metres),
+    ``heading_error`` (signed angle from the heading to the bearing of home, radians),
+    ``is_success`` (within ``goal_radius``), ``orientation_ok`` (the home poster is inside the
+    camera's horizontal field of view), ``collided`` (touched something this step),
+    ``oracle_steps`` (fewest noise-free actions from this episode's start pose to home, for SPL),
+    ``tacho`` (wheel rotation in degrees, left and right, since reset).
+
+    ## Arguments
+    ``gym.make("VisualHoming-v0", layout="zigzag", texture="plain", ...)``:
+
+    :param layout: ``"barrier"`` (default), ``"open"`` or ``"zigzag"`` (two barriers)
+    :param arena_size: side of the square arena, metres (≥ 1.6)
+    :param barrier_gap: width of the passage at the end of a barrier, metres
+    :param texture: ``"panels"`` (shaded wall panels) or ``"plain"`` (one colour per wall)
+    :param palette_seed: which wall gets which colour
+    :param image_width: camera pixels across
+    :param image_height: camera pixels down
+    :param forward_step: metres per forward action
+    :param turn_angle: degrees per turn action
+    :param distance_noise: relative std of the forward distance
+    :param turn_noise: relative std of a turn
+    :param drift_noise: std of the heading drift while driving forward, degrees
+    :param start_noise: largest start offset in x and y, metres
+    :param start_heading_noise: largest start heading offset, degrees
+    :param goal_radius: success radius around home, metres
+    :param step_reward: reward of every step
+    :param turn_reward: extra reward of a turn
+    :param bump_reward: extra reward of a step that touches a wall
+    :param progress_reward: reward per metre of path distance gained
+    :param goal_reward: reward on arriving home
+    :param terminate_on_success: end the episode on arriving home
+    :param light_direction: direction of the light (TinyRenderer)
+    :param light_ambient: ambient light coefficient
+    :param light_diffuse: diffuse light coefficient
+    :param render_mode: ``"rgb_array"`` (top-down view with the path) or ``None``
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+
+    def __init__(
+        self,
+        layout: str = "barrier",
+        arena_size: float = 2.4,
+        barrier_gap: float = 0.9,
+        texture: str = "panels",
+        palette_seed: int = 0,
+        image_width: int = 160,
+        image_height: int = 120,
+        forward_step: float = 0.25,
+        turn_angle: float = 45.0,
+        distance_noise: float = 0.05,
+        turn_noise: float = 0.1,
+        drift_noise: float = 2.0,
+        start_noise: float = 0.05,
+        start_heading_noise: float = 10.0,
+        goal_radius: float = 0.2,
+        step_reward: float = -0.01,
+        turn_reward: float = -0.01,
+        bump_reward: float = -0.1,
+        progress_reward: float = 0.2,
+        goal_reward: float = 1.0,
+        terminate_on_success: bool = True,
+        light_direction: tuple[float, float, float] = (0.4, -0.3, 1.0),
+        light_ambient: float = 0.6,
+        light_diffuse: float = 0.4,
+        render_mode: str | None = None,
+    ) -> None:
+        for name, value in (("image_width", image_width), ("image_height", image_height)):
+            if not isinstance(value, int | np.integer) or value < 8:
+                raise ValueError(f"{name}={value!r} must be an integer >= 8 pixels")
+        for name, value in (("forward_step", forward_step), ("goal_radius", goal_radius)):
+            if not value > 0:
+                raise ValueError(f"{name}={value!r} must be > 0 metres")
+        if not 0 < turn_angle <= 180:
+            raise ValueError(f"turn_angle={turn_angle!r} must lie in (0, 180] degrees")
+        for name, value in (
+            ("distance_noise", distance_noise),
+            ("turn_noise", turn_noise),
+            ("drift_noise", drift_noise),
+            ("start_noise", start_noise),
+            ("start_heading_noise", start_heading_noise),
+            ("light_ambient", light_ambient),
+            ("light_diffuse", light_diffuse),
+        ):
+            if not value >= 0:
+                raise ValueError(f"{name}={value!r} must be >= 0")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
+        self.spec_arena: ArenaSpec = make_arena(layout, arena_size, barrier_gap, texture, palette_seed)
+        self.image_size = (image_width, image_height)
+        self.motion = Motion(forward_step, np.deg2rad(turn_angle))
+        self.distance_noise, self.turn_noise, self.drift_noise = distance_noise, turn_noise, np.deg2rad(drift_noise)
+        self.start_noise, self.start_heading_noise = start_noise, np.deg2rad(start_heading_noise)
+        self.goal_radius = goal_radius
+        self.step_reward, self.turn_reward, self.bump_reward = step_reward, turn_reward, bump_reward
+        self.progress_reward, self.goal_reward = progress_reward, goal_reward
+        self.terminate_on_success = terminate_on_success
+        self.lighting = dict(
+            light_direction=tuple(light_direction), light_ambient=light_ambient, light_diffuse=light_diffuse
+        )
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(0, 255, (image_height, image_width, 3), np.uint8)
+        self.action_space = spaces.Discrete(3)
+
+        self.client = direct_client()
+        build_arena(self.client, self.spec_arena)
+        self.robot = DiffDriveRobot(self.client, RobotSpec())
+        self.geodesic = geodesic_field(self.spec_arena, self.robot.spec.radius)
+        half_fov = np.arctan(np.tan(np.deg2rad(self.robot.spec.camera_fov) / 2) * image_width / image_height)
+        self.half_horizontal_fov = float(half_fov)
+        self.oracle_actions: list[int] | None = None
+        self._path: list[tuple[float, float]] = []
+        self._distance = 0.0
+        self.robot.place(*self.spec_arena.start)
+
+    # --- ground truth ---------------------------------------------------------------------------
+
+    def _ground_truth(self, collided: bool) -> dict[str, Any]:
+        x, y, heading = self.robot.pose
+        home = self.spec_arena.home
+        bearing_home = np.arctan2(home[1] - y, home[0] - x)
+        poster = (home[0], self.spec_arena.size / 2)
+        bearing_poster = np.arctan2(poster[1] - y, poster[0] - x)
+        return {
+            "pose": (float(x), float(y), float(heading)),
+            "distance_to_home": self._distance,
+            "heading_error": _wrap(bearing_home - heading),
+            "is_success": bool(np.hypot(home[0] - x, home[1] - y) <= self.goal_radius),
+            "orientation_ok": bool(abs(_wrap(bearing_poster - heading)) <= self.half_horizontal_fov),
+            "collided": collided,
+            "oracle_steps": None if self.oracle_actions is None else len(self.oracle_actions),
+            "tacho": tuple(float(t) for t in self.robot.tacho),
+        }
+
+    def camera(self) -> np.ndarray:
+        """:return: the current camera image, (image_height, image_width, 3) uint8"""
+        return self.robot.camera_image(*self.image_size, **self.lighting)
+
+    def goal_views(self, n: int, spread: float = 60.0) -> np.ndarray:
+        """
+        The paper's goal identification: n snapshots taken at home, turning in place.
+
+        :param n: number of views
+        :param spread: degrees between the first and the last view, centred on the home heading
+        :return: (n, image_height, image_width, 3) uint8
+        """
+        if n < 1:
+            raise ValueError(f"n={n!r}: at least one goal view")
+        saved = self.robot.pose.copy()
+        x, y, heading = self.spec_arena.home
+        offsets = np.deg2rad(np.linspace(-spread / 2, spread / 2, n)) if n > 1 else np.zeros(1)
+        views = []
+        for offset in offsets:
+            self.robot.place(x, y, heading + offset)
+            views.append(self.camera())
+        self.robot.place(*saved)
+        return np.stack(views)
+
+    # --- gymnasium API --------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        if options and "pose" in options:
+            pose = tuple(float(v) for v in options["pose"])
+            if self.robot.place(*pose):
+                raise ValueError(f"reset pose {pose} touches a wall or the barrier")
+        else:
+            x, y, heading = self.spec_arena.start
+            noise = self.np_random.uniform(-1, 1, 3) * [self.start_noise, self.start_noise, self.start_heading_noise]
+            pose = (x + noise[0], y + noise[1], heading + noise[2])
+            self.robot.place(*pose)
+        self.robot.tacho[:] = 0.0
+        self.oracle_actions = shortest_actions(
+            self.spec_arena, pose, self.motion, self.robot.spec.radius, self.goal_radius
+        )
+        self._distance = self.geodesic(pose[:2])
+        self._path = [pose[:2]]
+        return self.camera(), self._ground_truth(False)
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if not self.action_space.contains(action):
+            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        action = int(action)
+        rng = self.np_random
+        if action == FORWARD:
+            distance = self.motion.forward_step * (1.0 + self.distance_noise * rng.standard_normal())
+            turn = self.drift_noise * rng.standard_normal()
+        else:
+            sign = 1.0 if action == TURN_LEFT else -1.0
+            distance, turn = 0.0, sign * self.motion.turn_angle * (1.0 + self.turn_noise * rng.standard_normal())
+        collided, _, _ = self.robot.move(distance, turn)
+        previous, self._distance = self._distance, self.geodesic(self.robot.pose[:2])
+        self._path.append((float(self.robot.pose[0]), float(self.robot.pose[1])))
+        info = self._ground_truth(collided)
+        reward = self.step_reward + (self.turn_reward if action != FORWARD else 0.0)
+        reward += (self.bump_reward if collided else 0.0) + self.progress_reward * (previous - self._distance)
+        if info["is_success"]:
+            reward += self.goal_reward
+        terminated = info["is_success"] and self.terminate_on_success
+        return self.camera(), float(reward), terminated, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        spec = self.spec_arena
+        half = spec.size / 2 + 0.06
+        canvas = TopDownCanvas((-half, -half, half, half), pixels_per_metre=160)
+        canvas.rect(-spec.size / 2, -spec.size / 2, spec.size / 2, spec.size / 2, (190, 185, 170))
+        for index, block in enumerate(spec.blocks):
+            colour = tuple(int(255 * c) for c in block.rgba[:3])
+            x, y = block.center
+            hx, hy = block.half
+            canvas.rect(x - hx, y - hy, x + hx, y + hy, colour)
+            if index in spec.barriers:
+                canvas.rect(x - hx, y - hy, x + hx, y + hy, (60, 60, 60), thickness=2)
+        canvas.circle(spec.home[:2], self.goal_radius, (40, 160, 60), thickness=2)
+        canvas.circle(spec.home[:2], 0.03, (40, 160, 60))
+        canvas.path(self._path, (30, 90, 200))
+        half_width = self.robot.spec.track / 2 + 0.01
+        canvas.robot(self.robot.pose, self.robot.spec.chassis_half[0], half_width, (240, 140, 30))
+        return canvas.image
+
+    def close(self) -> None:
+        if getattr(self, "client", None) is not None:
+            self.client.disconnect()
+            self.client = None

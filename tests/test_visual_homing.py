@@ -1,0 +1,247 @@
+"""VisualHoming-v0: API conformance, determinism, geometry, the oracle, the wheel interface."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import envs  # noqa: F401  (registers the ids)
+from envs.arena import make_arena
+from envs.diff_drive import DiffDriveRobot
+from envs.oracle import circle_hits_rects, geodesic_field, interior_rects
+from envs.visual_homing import VisualHomingEnv
+
+NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    world = gym.make("VisualHoming-v0")
+    yield world
+    world.close()
+
+
+def test_spaces_and_checkers(env) -> None:
+    assert env.observation_space == gym.spaces.Box(0, 255, (120, 160, 3), np.uint8)
+    assert env.action_space == gym.spaces.Discrete(3)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=False)
+    small = gym.make("VisualHoming-v0", image_width=80, image_height=60, render_mode="rgb_array")
+    gym_check_env(small.unwrapped)
+    assert small.reset(seed=0)[0].shape == (60, 80, 3)
+
+
+def test_registration_sets_the_step_cap() -> None:
+    world = gym.make("VisualHoming-v0")
+    assert world.spec.max_episode_steps == 500
+    world.reset(seed=0)
+    ends = []
+    for _ in range(500):
+        _, _, terminated, truncated, _ = world.step(1)  # turning in place never arrives
+        ends.append((terminated, truncated))
+    assert ends[-1] == (False, True) and not any(map(any, ends[:-1]))
+
+
+def test_same_seed_same_actions_bit_identical() -> None:
+    actions = np.random.default_rng(3).integers(0, 3, 60)
+    runs = []
+    for _ in range(2):
+        world = gym.make("VisualHoming-v0")
+        obs, info = world.reset(seed=42)
+        frames, poses = [obs], [info["pose"]]
+        for action in actions:
+            obs, reward, _, _, info = world.step(int(action))
+            frames.append(obs)
+            poses.append((*info["pose"], reward))
+        runs.append((np.stack(frames), poses))
+        world.close()
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1] == runs[1][1]
+    other = gym.make("VisualHoming-v0")
+    assert other.reset(seed=43)[1]["pose"] != runs[0][1][0][:3]
+
+
+@pytest.mark.parametrize("layout", ["barrier", "open", "zigzag"])
+def test_oracle_path_reaches_home_in_oracle_steps(layout: str) -> None:
+    world = gym.make("VisualHoming-v0", layout=layout, **NOISE_FREE)
+    for seed in range(3):
+        _, info = world.reset(seed=seed)
+        actions = world.unwrapped.oracle_actions
+        assert info["oracle_steps"] == len(actions) > 0
+        for i, action in enumerate(actions):
+            _, _, terminated, _, info = world.step(action)
+            assert not info["collided"]
+            assert terminated == (i == len(actions) - 1), "the oracle path is the shortest: home only at its end"
+        assert info["is_success"]
+    world.close()
+
+
+def test_barrier_forces_a_detour() -> None:
+    barrier = gym.make("VisualHoming-v0", **NOISE_FREE)
+    open_arena = gym.make("VisualHoming-v0", layout="open", **NOISE_FREE)
+    with_barrier = barrier.reset(seed=0)[1]
+    without = open_arena.reset(seed=0)[1]
+    assert with_barrier["oracle_steps"] >= 2 * without["oracle_steps"]
+    assert with_barrier["distance_to_home"] > 1.5 * without["distance_to_home"]
+
+
+@pytest.mark.parametrize("forward_step", [0.25, 1.0, 3.0])
+def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> None:
+    world = gym.make("VisualHoming-v0", forward_step=forward_step, **NOISE_FREE)
+    half = world.unwrapped.spec_arena.size / 2
+    world.reset(options={"pose": (0.0, 0.6, np.pi / 2)})  # facing the north wall
+    collisions = []
+    for _ in range(6):
+        _, reward, _, _, info = world.step(0)
+        collisions.append(info["collided"])
+        front = info["pose"][1] + world.unwrapped.robot.spec.chassis_half[0]
+        assert front < half, "never into the wall"
+        if info["collided"]:
+            assert reward < 0 and front > half - 0.02, "stops just before the wall"
+    first = collisions.index(True)
+    assert all(collisions[first:]) and first <= int(0.6 / forward_step) + 1
+    # The barrier is 6 cm thick: from below it, a long step stops at it, never behind it.
+    world.reset(options={"pose": (-0.5, -0.3, np.pi / 2)})
+    _, _, _, _, info = world.step(0)
+    barrier_face = -0.04 * world.unwrapped.spec_arena.size - 0.03
+    assert info["collided"] and info["pose"][1] + world.unwrapped.robot.spec.chassis_half[0] < barrier_face
+    world.close()
+
+
+def test_turning_next_to_a_wall_is_blocked_by_the_corners() -> None:
+    world = gym.make("VisualHoming-v0", turn_angle=90.0, **NOISE_FREE)
+    world.reset(options={"pose": (0.0, 1.125, 0.0)})  # heading east, its side 5 mm from the north wall
+    _, _, _, _, info = world.step(1)
+    assert info["collided"] and abs(info["pose"][2]) < np.deg2rad(90)
+
+
+def test_reset_pose_inside_a_wall_is_an_error(env) -> None:
+    with pytest.raises(ValueError, match="touches a wall"):
+        env.reset(options={"pose": (0.0, 1.2, 0.0)})
+
+
+def test_two_envs_in_one_process_are_independent() -> None:
+    a, b = gym.make("VisualHoming-v0"), gym.make("VisualHoming-v0")
+    obs_a, _ = a.reset(seed=0)
+    obs_b, _ = b.reset(seed=0)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    for _ in range(6):
+        a.step(0)
+    np.testing.assert_array_equal(b.unwrapped.camera(), obs_b)
+    assert b.unwrapped.robot.pose.tolist() != a.unwrapped.robot.pose.tolist()
+    a.close()
+    assert b.step(1)[0].shape == (120, 160, 3)
+    b.close()
+
+
+def test_info_ground_truth() -> None:
+    world = gym.make("VisualHoming-v0", **NOISE_FREE, terminate_on_success=False)
+    home = world.unwrapped.spec_arena.home
+    _, info = world.reset(options={"pose": home})
+    assert info["is_success"] and info["orientation_ok"] and info["distance_to_home"] < 0.05
+    _, info = world.reset(options={"pose": (home[0], home[1], home[2] + np.pi)})
+    assert info["is_success"] and not info["orientation_ok"]
+    _, info = world.reset(options={"pose": (home[0] + 0.6, home[1], np.pi / 2)})
+    assert not info["is_success"] and info["heading_error"] == pytest.approx(np.pi / 2, abs=1e-6)
+    _, reward, terminated, _, info = world.step(2)  # turn right: away from home
+    assert not terminated and reward == pytest.approx(-0.02)
+    assert info["heading_error"] == pytest.approx(np.pi / 2 + np.pi / 4, abs=1e-6)
+    assert info["tacho"][0] == pytest.approx(-info["tacho"][1])
+    world.reset(options={"pose": (home[0] + 0.6, home[1], np.pi)})  # facing home
+    _, reward, _, _, info = world.step(0)
+    assert reward == pytest.approx(-0.01 + 0.2 * 0.25, abs=0.006)  # progress reward for 0.25 m gained
+    assert info["tacho"][0] == pytest.approx(info["tacho"][1])
+    assert info["tacho"][0] == pytest.approx(np.rad2deg(0.25 / world.unwrapped.robot.spec.wheel_radius))
+
+
+def test_goal_views_and_top_down_render() -> None:
+    world = gym.make("VisualHoming-v0", render_mode="rgb_array")
+    world.reset(seed=0)
+    pose = world.unwrapped.robot.pose.copy()
+    views = world.unwrapped.goal_views(4)
+    assert views.shape == (4, 120, 160, 3) and views.dtype == np.uint8
+    assert np.abs(views[0].astype(int) - views[-1].astype(int)).mean() > 10, "views differ by orientation"
+    # The home poster (red) fills the middle view.
+    middle = world.unwrapped.goal_views(1)[0].astype(int)
+    red = (middle[..., 0] > 120) & (middle[..., 1] < 40) & (middle[..., 2] < 40)
+    assert red.mean() > 0.2
+    np.testing.assert_array_equal(world.unwrapped.robot.pose, pose)
+    before = world.render()
+    for _ in range(4):
+        world.step(0)
+    after = world.render()
+    assert before.shape == after.shape and before.shape[2] == 3
+    assert (np.abs(before.astype(int) - after.astype(int)).sum(axis=2) > 0).sum() > 100, "the path is drawn"
+    world.close()
+
+
+def test_wheel_power_interface_and_tachometers() -> None:
+    world = gym.make("VisualHoming-v0", **NOISE_FREE)
+    world.reset(options={"pose": (0.5, -0.6, np.pi / 2)})
+    robot: DiffDriveRobot = world.unwrapped.robot
+    robot.tacho[:] = 0
+    robot.drive(50, 50, duration=0.5)
+    speed = 0.5 * robot.spec.max_wheel_speed * robot.spec.wheel_radius
+    assert robot.pose[1] == pytest.approx(-0.6 + speed * 0.5, abs=1e-6)
+    np.testing.assert_allclose(robot.tacho, np.rad2deg(0.5 * robot.spec.max_wheel_speed * 0.5), rtol=1e-6)
+    heading = robot.pose[2]
+    robot.drive(-40, 40, duration=0.5)  # spin left in place
+    yaw = robot.spec.wheel_radius * 2 * 0.4 * robot.spec.max_wheel_speed / robot.spec.track * 0.5
+    assert robot.pose[2] == pytest.approx(heading + yaw, abs=1e-6)
+    robot.place(0.0, 0.9, np.pi / 2)
+    robot.tacho[:] = 0
+    assert robot.drive(100, 100, duration=2.0), "blocked by the north wall"
+    assert robot.pose[1] + robot.spec.chassis_half[0] < world.unwrapped.spec_arena.size / 2
+    assert robot.tacho[0] < np.rad2deg(robot.spec.max_wheel_speed * 2.0) / 2, "wheels stall against the wall"
+    world.close()
+
+
+def test_geodesic_distance_goes_around_the_barrier() -> None:
+    spec = make_arena()
+    field = geodesic_field(spec, 0.12)
+    start = np.array(spec.start[:2])
+    straight = np.hypot(*(start - spec.home[:2]))
+    assert field(start) > straight + 0.5
+    assert field(spec.home[:2]) == 0.0
+    rects = interior_rects(spec)
+    assert circle_hits_rects(np.array([[-0.4, -0.1]]), rects, 0.1, spec.size / 2)[0]
+    assert not circle_hits_rects(np.array([[0.75, -0.1]]), rects, 0.1, spec.size / 2)[0]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(image_width=-160), "image_width=-160"),
+        (dict(image_height=0), "image_height=0"),
+        (dict(forward_step=0.0), "forward_step=0.0"),
+        (dict(turn_angle=270.0), "turn_angle=270.0"),
+        (dict(distance_noise=-0.1), "distance_noise=-0.1"),
+        (dict(goal_radius=-1.0), "goal_radius=-1.0"),
+        (dict(layout="maze"), "layout='maze'"),
+        (dict(texture="marble"), "texture='marble'"),
+        (dict(arena_size=1.0), "size=1.0"),
+        (dict(barrier_gap=0.1), "barrier_gap=0.1"),
+    ],
+)
+def test_bad_kwargs_are_named(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        gym.make("VisualHoming-v0", **kwargs)
+    with pytest.raises(ValueError, match="render_mode='human'"):
+        VisualHomingEnv(render_mode="human")
+
+
+def test_world_variations_change_the_views() -> None:
+    views = {}
+    for name, kwargs in {
+        "default": {},
+        "palette": dict(palette_seed=5),
+        "plain": dict(texture="plain"),
+        "dim": dict(light_ambient=0.2),
+    }.items():
+        world = gym.make("VisualHoming-v0", **kwargs)
+        world.unwrapped.robot.place(0.6, 0.0, np.pi / 2)
+        views[name] = world.unwrapped.camera().astype(int)
+        world.close()
+    for name in ("palette", "plain", "dim"):
+        assert np.abs(views[name] - views["default"]).mean() > 3, name
