@@ -6,10 +6,13 @@ The worlds know nothing of the learning algorithm: use them with any RL library.
 
 from gymnasium.envs.registration import register
 
+from envs.bullet import direct_client  # noqa: F401  (imports PyBullet without its banner)
 from envs.grid_homing import GridHomingEnv
+from envs.sonar_car import SonarCarEnv
 from envs.visual_homing import VisualHomingEnv
 
 register(id="GridHoming-v0", entry_point="envs.grid_homing:GridHomingEnv", max_episode_steps=100)
 register(id="VisualHoming-v0", entry_point="envs.visual_homing:VisualHomingEnv", max_episode_steps=500)
+register(id="SonarCar-v0", entry_point="envs.sonar_car:SonarCarEnv", max_episode_steps=400)
 
-__all__ = ["GridHomingEnv", "VisualHomingEnv"]
+__all__ = ["GridHomingEnv", "SonarCarEnv", "VisualHomingEnv"]

@@ -7,7 +7,7 @@ import numpy as np
 import pybullet as p
 from pybullet_utils.bullet_client import BulletClient
 
-LAYOUTS: tuple[str, ...] = ("barrier", "open", "zigzag")
+LAYOUTS: tuple[str, ...] = ("barrier", "block", "open", "zigzag")
 TEXTURES: tuple[str, ...] = ("panels", "plain")
 
 
@@ -81,18 +81,22 @@ def make_arena(
     texture: str = "panels",
     palette_seed: int = 0,
     wall_height: float = 0.3,
+    barrier_height: float = 0.2,
 ) -> ArenaSpec:
     """
     Build the geometry of one of the built-in arenas.
 
-    :param layout: ``"barrier"`` (the paper's: a barrier between start and home, passable at one
-        end), ``"open"`` (no barrier) or ``"zigzag"`` (two barriers, passable at opposite ends)
+    :param layout: ``"barrier"`` (a barrier between start and home, passable at one end),
+        ``"block"`` (a short barrier right between start and home, passable at both ends),
+        ``"open"`` (no barrier) or ``"zigzag"`` (two barriers, passable at opposite ends)
     :param size: side of the square arena, metres, at least 1.6
-    :param barrier_gap: width of the free passage at the end of a barrier, metres
+    :param barrier_gap: width of the free passage at the end of a barrier, metres (for
+        ``"block"``: its length is ``size`` − 2 × gap)
     :param texture: ``"panels"`` (walls of shaded panels, views differ along a wall) or ``"plain"``
         (one colour per wall)
     :param palette_seed: which wall gets which colour, and the panel shades
     :param wall_height: metres
+    :param barrier_height: metres (the camera is at 0.11 m: a lower barrier lets it see home)
     :return: the arena
     """
     if layout not in LAYOUTS:
@@ -103,8 +107,9 @@ def make_arena(
         raise ValueError(f"size={size!r} must be at least 1.6 m (the robot needs room to pass the barrier)")
     if not 0.35 <= barrier_gap <= size / 2:
         raise ValueError(f"barrier_gap={barrier_gap!r} must lie in [0.35, size / 2] metres")
-    if not wall_height > 0:
-        raise ValueError(f"wall_height={wall_height!r} must be > 0")
+    for name, value in (("wall_height", wall_height), ("barrier_height", barrier_height)):
+        if not value > 0:
+            raise ValueError(f"{name}={value!r} must be > 0")
     rng = np.random.default_rng(palette_seed)
     half, thick = size / 2, 0.025
     n_panels = max(1, round(size / 0.3))
@@ -129,6 +134,9 @@ def make_arena(
     length = size - barrier_gap
     if layout == "barrier":
         segments = [(-half, -0.04 * size)]
+    elif layout == "block":
+        length = size - 2 * barrier_gap
+        segments = [(home[0] - length / 2, -0.04 * size)]
     elif layout == "zigzag":
         segments = [(-half, -0.14 * size), (half - length, 0.12 * size)]
     else:
@@ -140,7 +148,8 @@ def make_arena(
             shade = 0.92 if i % 2 == 0 else 0.62
             barriers.append(len(blocks))
             x = x0 + length / n * (i + 0.5)
-            blocks.append(Block((x, y), (length / n / 2, 0.03), 0.2, (shade, shade, 0.95 * shade + 0.05, 1.0)))
+            rgba = (shade, shade, 0.95 * shade + 0.05, 1.0)
+            blocks.append(Block((x, y), (length / n / 2, 0.03), barrier_height, rgba))
 
     # Landmarks: distinct solid shapes near the corners, so that views differ by place.
     corner = half - 0.12
@@ -149,9 +158,14 @@ def make_arena(
         [(0.95, 0.85, 0.1, 1.0), (0.1, 0.2, 0.7, 1.0), (0.75, 0.15, 0.6, 1.0), (0.1, 0.55, 0.3, 1.0)],
     ):
         blocks.append(Block((x, y), (0.06, 0.06), 0.25 + 0.1 * rng.uniform(), rgba))
-    # The home poster: on the north wall in front of home, red and white, not solid.
-    blocks.append(Block((home[0], half - 0.005), (0.18, 0.004), 0.12, (0.9, 0.05, 0.05, 1.0), solid=False, z0=0.05))
-    blocks.append(Block((home[0], half - 0.012), (0.08, 0.004), 0.06, (1.0, 1.0, 1.0, 1.0), solid=False, z0=0.08))
+    # Home: a wide striped poster on the north wall in front of it and a mat on the floor, neither
+    # solid, so that views of home look like nothing else in the arena.
+    stripe = 0.06
+    for i in range(9):
+        rgba = (0.9, 0.05, 0.05, 1.0) if i % 2 == 0 else (1.0, 1.0, 1.0, 1.0)
+        x = home[0] + (i - 4) * stripe
+        blocks.append(Block((x, half - 0.005), (stripe / 2, 0.004), 0.22, rgba, solid=False, z0=0.03))
+    blocks.append(Block(home[:2], (0.2, 0.2), 0.002, (0.15, 0.15, 0.2, 1.0), solid=False))
     return ArenaSpec(size=size, blocks=tuple(blocks), start=start, home=home, barriers=tuple(barriers))
 
 

@@ -3,8 +3,23 @@
 import os
 import sys
 
-import pybullet as p
-from pybullet_utils.bullet_client import BulletClient
+
+def _quiet_import():
+    # PyBullet's C code prints its build time to stderr on import.
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            import pybullet
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    return pybullet
+
+
+p = _quiet_import()
+from pybullet_utils.bullet_client import BulletClient  # noqa: E402
 
 
 def direct_client() -> BulletClient:

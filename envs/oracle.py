@@ -115,6 +115,7 @@ def shortest_actions(
     motion: Motion,
     robot_radius: float,
     goal_radius: float,
+    heading_tolerance: float | None = None,
     max_depth: int = 200,
     quantum: float = 0.02,
 ) -> list[int] | None:
@@ -128,6 +129,7 @@ def shortest_actions(
     :param motion: the actions' effect
     :param robot_radius: metres
     :param goal_radius: success radius around home, metres
+    :param heading_tolerance: radians; arriving also needs the heading within it of home's
     :param max_depth: give up beyond this many actions
     :param quantum: pose merging resolution, metres
     :return: the action sequence, or None if home is out of reach
@@ -136,7 +138,15 @@ def shortest_actions(
     home = np.asarray(spec.home[:2])
     samples = np.linspace(0.0, 1.0, max(2, int(np.ceil(motion.forward_step / (robot_radius / 2))) + 1))[1:]
     poses = np.array([start], dtype=np.float64)
-    if np.hypot(*(poses[0, :2] - home)) <= goal_radius:
+
+    def arrived(candidates: np.ndarray) -> np.ndarray:
+        near = np.hypot(*(candidates[:, :2] - home).T) <= goal_radius
+        if heading_tolerance is None:
+            return near
+        off = np.abs((candidates[:, 2] - spec.home[2] + np.pi) % (2 * np.pi) - np.pi)
+        return near & (off <= heading_tolerance)
+
+    if arrived(poses)[0]:
         return []
     n_cells = int(np.ceil(spec.size / quantum)) + 2
     visited = np.zeros(n_cells * n_cells * 360, dtype=bool)
@@ -163,9 +173,9 @@ def shortest_actions(
         visited[keys[keep]] = True
         poses, parent, action = candidates[keep], parent[keep], action[keep]
         parents.append((parent, action))
-        arrived = np.flatnonzero(np.hypot(*(poses[:, :2] - home).T) <= goal_radius)
-        if len(arrived):
-            sequence, index = [], int(arrived[0])
+        done = np.flatnonzero(arrived(poses))
+        if len(done):
+            sequence, index = [], int(done[0])
             for parent_index, actions in reversed(parents):
                 sequence.append(int(actions[index]))
                 index = int(parent_index[index])

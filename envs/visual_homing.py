@@ -51,7 +51,8 @@ class VisualHomingEnv(gym.Env):
     position". ``reset(options={"pose": (x, y, heading)})`` starts from a given pose instead.
 
     ## Episode End
-    Terminated when the robot's centre is within ``goal_radius`` of home (unless
+    Terminated when the robot's centre is within ``goal_radius`` of home, and with
+    ``goal_heading_tolerance`` set, its heading within that many degrees of home's (unless
     ``terminate_on_success=False``, for agents that must decide themselves that they are home);
     truncated after 500 steps (``max_episode_steps`` at registration).
 
@@ -69,6 +70,7 @@ class VisualHomingEnv(gym.Env):
     :param layout: ``"barrier"`` (default), ``"open"`` or ``"zigzag"`` (two barriers)
     :param arena_size: side of the square arena, metres (≥ 1.6)
     :param barrier_gap: width of the passage at the end of a barrier, metres
+    :param barrier_height: metres; below the camera's 0.11 m the robot sees over it
     :param texture: ``"panels"`` (shaded wall panels) or ``"plain"`` (one colour per wall)
     :param palette_seed: which wall gets which colour
     :param image_width: camera pixels across
@@ -81,6 +83,8 @@ class VisualHomingEnv(gym.Env):
     :param start_noise: largest start offset in x and y, metres
     :param start_heading_noise: largest start heading offset, degrees
     :param goal_radius: success radius around home, metres
+    :param goal_heading_tolerance: degrees; success also needs the robot to face home's heading
+        (the poster) within it, as the paper's visual goal does; ``None``: position only
     :param step_reward: reward of every step
     :param turn_reward: extra reward of a turn
     :param bump_reward: extra reward of a step that touches a wall
@@ -100,6 +104,7 @@ class VisualHomingEnv(gym.Env):
         layout: str = "barrier",
         arena_size: float = 2.4,
         barrier_gap: float = 0.9,
+        barrier_height: float = 0.2,
         texture: str = "panels",
         palette_seed: int = 0,
         image_width: int = 160,
@@ -112,6 +117,7 @@ class VisualHomingEnv(gym.Env):
         start_noise: float = 0.05,
         start_heading_noise: float = 10.0,
         goal_radius: float = 0.2,
+        goal_heading_tolerance: float | None = None,
         step_reward: float = -0.01,
         turn_reward: float = -0.01,
         bump_reward: float = -0.1,
@@ -129,6 +135,8 @@ class VisualHomingEnv(gym.Env):
         for name, value in (("forward_step", forward_step), ("goal_radius", goal_radius)):
             if not value > 0:
                 raise ValueError(f"{name}={value!r} must be > 0 metres")
+        if goal_heading_tolerance is not None and not 0 < goal_heading_tolerance <= 180:
+            raise ValueError(f"goal_heading_tolerance={goal_heading_tolerance!r} must lie in (0, 180] degrees")
         if not 0 < turn_angle <= 180:
             raise ValueError(f"turn_angle={turn_angle!r} must lie in (0, 180] degrees")
         for name, value in (
@@ -144,12 +152,15 @@ class VisualHomingEnv(gym.Env):
                 raise ValueError(f"{name}={value!r} must be >= 0")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
-        self.spec_arena: ArenaSpec = make_arena(layout, arena_size, barrier_gap, texture, palette_seed)
+        self.spec_arena: ArenaSpec = make_arena(
+            layout, arena_size, barrier_gap, texture, palette_seed, barrier_height=barrier_height
+        )
         self.image_size = (image_width, image_height)
         self.motion = Motion(forward_step, np.deg2rad(turn_angle))
         self.distance_noise, self.turn_noise, self.drift_noise = distance_noise, turn_noise, np.deg2rad(drift_noise)
         self.start_noise, self.start_heading_noise = start_noise, np.deg2rad(start_heading_noise)
         self.goal_radius = goal_radius
+        self.goal_heading_tolerance = None if goal_heading_tolerance is None else np.deg2rad(goal_heading_tolerance)
         self.step_reward, self.turn_reward, self.bump_reward = step_reward, turn_reward, bump_reward
         self.progress_reward, self.goal_reward = progress_reward, goal_reward
         self.terminate_on_success = terminate_on_success
@@ -183,34 +194,44 @@ class VisualHomingEnv(gym.Env):
             "pose": (float(x), float(y), float(heading)),
             "distance_to_home": self._distance,
             "heading_error": _wrap(bearing_home - heading),
-            "is_success": bool(np.hypot(home[0] - x, home[1] - y) <= self.goal_radius),
+            "is_success": self._at_home(self.robot.pose),
             "orientation_ok": bool(abs(_wrap(bearing_poster - heading)) <= self.half_horizontal_fov),
             "collided": collided,
             "oracle_steps": None if self.oracle_actions is None else len(self.oracle_actions),
             "tacho": tuple(float(t) for t in self.robot.tacho),
         }
 
+    def _at_home(self, pose: np.ndarray) -> bool:
+        x, y, heading = self.spec_arena.home
+        near = np.hypot(pose[0] - x, pose[1] - y) <= self.goal_radius
+        facing = self.goal_heading_tolerance is None or abs(_wrap(pose[2] - heading)) <= self.goal_heading_tolerance
+        return bool(near and facing)
+
     def camera(self) -> np.ndarray:
         """:return: the current camera image, (image_height, image_width, 3) uint8"""
         return self.robot.camera_image(*self.image_size, **self.lighting)
 
-    def goal_views(self, n: int, spread: float = 60.0) -> np.ndarray:
+    def goal_views(self, n: int, spread: float = 60.0, distances: tuple[float, ...] = (0.0,)) -> np.ndarray:
         """
-        The paper's goal identification: n snapshots taken at home, turning in place.
+        The paper's goal identification: snapshots of home "in different orientation and
+        distances", turning in place at each distance.
 
-        :param n: number of views
-        :param spread: degrees between the first and the last view, centred on the home heading
-        :return: (n, image_height, image_width, 3) uint8
+        :param n: orientations per distance
+        :param spread: degrees between the first and the last orientation, centred on home's heading
+        :param distances: metres behind home along its heading (negative: in front, toward the poster)
+        :return: (n * len(distances), image_height, image_width, 3) uint8, distance-major
         """
-        if n < 1:
-            raise ValueError(f"n={n!r}: at least one goal view")
+        if n < 1 or not distances:
+            raise ValueError(f"n={n!r}, distances={distances!r}: at least one goal view")
         saved = self.robot.pose.copy()
         x, y, heading = self.spec_arena.home
         offsets = np.deg2rad(np.linspace(-spread / 2, spread / 2, n)) if n > 1 else np.zeros(1)
         views = []
-        for offset in offsets:
-            self.robot.place(x, y, heading + offset)
-            views.append(self.camera())
+        for distance in distances:
+            for offset in offsets:
+                if self.robot.place(x - distance * np.cos(heading), y - distance * np.sin(heading), heading + offset):
+                    raise ValueError(f"a goal view {distance} m behind home would touch a wall")
+                views.append(self.camera())
         self.robot.place(*saved)
         return np.stack(views)
 
@@ -229,7 +250,7 @@ class VisualHomingEnv(gym.Env):
             self.robot.place(*pose)
         self.robot.tacho[:] = 0.0
         self.oracle_actions = shortest_actions(
-            self.spec_arena, pose, self.motion, self.robot.spec.radius, self.goal_radius
+            self.spec_arena, pose, self.motion, self.robot.spec.radius, self.goal_radius, self.goal_heading_tolerance
         )
         self._distance = self.geodesic(pose[:2])
         self._path = [pose[:2]]

@@ -58,6 +58,9 @@ class SelfReflectAC(BaseAlgorithm):
     :param exploration_final_eps: final ε
     :param learning_enabled: learn online; ``False`` is the paper's cool-down: greedy actions, no
         updates, no reflection, episodes still recorded
+    :param success_key: the ``info`` key that tells, at an episode's end, whether it succeeded (SB3's
+        ``"is_success"``); when absent, or with ``None``, success is "terminated, not truncated"
+        (a simulated world's ``is_success`` is ground truth the robot would not have)
     :param stats_window_size: window of the rollout statistics (episode reward, length, success)
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
     :param policy_kwargs: keyword arguments of the policy
@@ -89,6 +92,7 @@ class SelfReflectAC(BaseAlgorithm):
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         learning_enabled: bool = True,
+        success_key: str | None = "is_success",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -132,6 +136,7 @@ class SelfReflectAC(BaseAlgorithm):
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.learning_enabled = learning_enabled
+        self.success_key = success_key
         self.exploration_rate = exploration_initial_eps
         self.episode_history: list[EpisodeRecord] = []
         self.n_reflected = 0
@@ -384,7 +389,7 @@ class SelfReflectAC(BaseAlgorithm):
         self._decision_pending = False
 
     def _end_episode(self, info: dict[str, Any], truncated: bool, learned: bool) -> None:
-        success = info.get("is_success")
+        success = None if self.success_key is None else info.get(self.success_key)
         self.episode_history.append(
             EpisodeRecord(
                 index=len(self.episode_history),

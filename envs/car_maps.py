@@ -1,0 +1,288 @@
+"""
+Maps of the sonar-car world: walls (thick segments), sand (polygons), start and target. Built-in
+maps, seeded random maps, and user maps drawn as YAML/JSON or as a PNG picture.
+"""
+
+import json
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+BUILTIN_MAPS: tuple[str, ...] = ("open", "obstacles", "corridor", "u_trap")
+GRID = 0.05  # metres per cell of the rasters (sand lookup, connectivity)
+
+
+@dataclass(frozen=True)
+class CarMap:
+    """
+    :param size: (width, height) of the rectangle, metres; x east, y north, origin bottom-left
+    :param walls: (n, 5) segments (x1, y1, x2, y2, thickness), metres; the border is added
+    :param sand: polygons, each (k, 2) metres
+    :param start: (x, y, heading in radians)
+    :param target: (x, y)
+    :param name: where it came from
+    """
+
+    size: tuple[float, float]
+    walls: tuple[tuple[float, float, float, float, float], ...]
+    sand: tuple[tuple[tuple[float, float], ...], ...]
+    start: tuple[float, float, float]
+    target: tuple[float, float]
+    name: str = "map"
+
+    def wall_boxes(self) -> list[tuple[float, float, float, float]]:
+        """:return: every wall, border included, as a box (centre x, centre y, half length, half width, angle)"""
+        w, h = self.size
+        t = 0.1
+        border = [(0, -t / 2, w, -t / 2, t), (0, h + t / 2, w, h + t / 2, t), (-t / 2, 0, -t / 2, h, t)]
+        border.append((w + t / 2, 0, w + t / 2, h, t))
+        boxes = []
+        for x1, y1, x2, y2, thickness in [*border, *self.walls]:
+            length = float(np.hypot(x2 - x1, y2 - y1))
+            boxes.append(
+                ((x1 + x2) / 2, (y1 + y2) / 2, length / 2 + thickness / 2, thickness / 2, np.arctan2(y2 - y1, x2 - x1))
+            )
+        return boxes
+
+    def raster(self, walls: bool, inflate: float = 0.0) -> np.ndarray:
+        """
+        :param walls: rasterise the walls (else the sand)
+        :param inflate: grow walls by this many metres
+        :return: boolean grid (rows along y, columns along x), ``GRID`` metres a cell
+        """
+        columns, rows = (int(np.ceil(s / GRID)) for s in self.size)
+        image = np.zeros((rows, columns), np.uint8)
+        if walls:
+            for cx, cy, half_length, half_width, angle in self.wall_boxes():
+                corners = _box_corners(cx, cy, half_length + inflate, half_width + inflate, angle)
+                cv2.fillPoly(image, [np.round(corners / GRID).astype(np.int32)], 1)
+        else:
+            for polygon in self.sand:
+                cv2.fillPoly(image, [np.round(np.array(polygon) / GRID).astype(np.int32)], 1)
+        return image.astype(bool)
+
+    def connected(self, clearance: float) -> bool:
+        """Whether a body of radius ``clearance`` can travel from start to target (grid search)."""
+        blocked = self.raster(walls=True, inflate=clearance)
+        rows, columns = blocked.shape
+        cell = lambda p: (min(int(p[1] / GRID), rows - 1), min(int(p[0] / GRID), columns - 1))  # noqa: E731
+        start, goal = cell(self.start), cell(self.target)
+        if blocked[start] or blocked[goal]:
+            return False
+        seen, queue = {start}, deque([start])
+        while queue:
+            r, c = queue.popleft()
+            if (r, c) == goal:
+                return True
+            for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+                if 0 <= nr < rows and 0 <= nc < columns and not blocked[nr, nc] and (nr, nc) not in seen:
+                    seen.add((nr, nc))
+                    queue.append((nr, nc))
+        return False
+
+
+def _box_corners(cx: float, cy: float, hl: float, hw: float, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    local = np.array([(hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw)])
+    return np.stack([cx + local[:, 0] * c - local[:, 1] * s, cy + local[:, 0] * s + local[:, 1] * c], 1)
+
+
+def builtin_map(name: str) -> CarMap:
+    """
+    :param name: ``"open"``, ``"obstacles"``, ``"corridor"`` or ``"u_trap"`` (the article's Fig. 9:
+        a U open away from the car, the target behind its bottom)
+    """
+    size = (8.0, 6.0)
+    start, target = (1.0, 3.0, 0.0), (7.0, 3.0)
+    if name == "open":
+        return CarMap(size, (), (), start, target, name)
+    if name == "obstacles":
+        walls = ((3.0, 2.2, 3.0, 3.8, 0.15), (5.0, 0.8, 5.0, 2.4, 0.15), (5.0, 3.6, 5.0, 5.2, 0.15))
+        sand = (((3.8, 4.2), (4.6, 4.2), (4.6, 5.6), (3.8, 5.6)), ((3.8, 0.4), (4.6, 0.4), (4.6, 1.6), (3.8, 1.6)))
+        return CarMap(size, walls, sand, start, target, name)
+    if name == "corridor":
+        walls = ((2.0, 2.3, 6.5, 2.3, 0.15), (2.0, 3.7, 6.5, 3.7, 0.15))
+        sand = (((2.0, 0.0), (6.5, 0.0), (6.5, 1.2), (2.0, 1.2)), ((2.0, 4.8), (6.5, 4.8), (6.5, 6.0), (2.0, 6.0)))
+        return CarMap(size, walls, sand, start, target, name)
+    if name == "u_trap":
+        walls = ((4.5, 1.6, 4.5, 4.4, 0.15), (2.8, 1.6, 4.5, 1.6, 0.15), (2.8, 4.4, 4.5, 4.4, 0.15))
+        return CarMap(size, walls, (), start, (5.5, 3.0), name)
+    raise ValueError(f"map={name!r} is unknown; expected one of {BUILTIN_MAPS}, 'random', or a .yaml/.json/.png file")
+
+
+def random_map(seed: int, clearance: float = 0.25) -> CarMap:
+    """
+    A random map: a few walls and sand patches, start and target on opposite sides, always
+    connected for a body of radius ``clearance``.
+
+    :param seed: seed of the generator
+    :param clearance: radius the passage must admit, metres
+    """
+    rng = np.random.default_rng(seed)
+    size = (8.0, 6.0)
+    for _ in range(1000):
+        start = (rng.uniform(0.6, 1.6), rng.uniform(0.8, 5.2), rng.uniform(-np.pi / 3, np.pi / 3))
+        target = (rng.uniform(6.4, 7.4), rng.uniform(0.8, 5.2))
+        walls = []
+        for _ in range(rng.integers(1, 5)):
+            x, y = rng.uniform(2.4, 5.6), rng.uniform(0.5, 5.5)
+            length, angle = rng.uniform(0.8, 2.4), rng.uniform(0, np.pi)
+            dx, dy = length / 2 * np.cos(angle), length / 2 * np.sin(angle)
+            walls.append((x - dx, y - dy, x + dx, y + dy, 0.15))
+        sand = []
+        for _ in range(rng.integers(0, 3)):
+            x, y, w, h = rng.uniform(2.2, 5.4), rng.uniform(0.2, 4.8), rng.uniform(0.4, 1.2), rng.uniform(0.4, 1.2)
+            sand.append(((x, y), (x + w, y), (x + w, y + h), (x, y + h)))
+        candidate = CarMap(size, tuple(walls), tuple(sand), start, target, f"random:{seed}")
+        if candidate.connected(clearance) and not candidate.raster(walls=False)[_cell(target, candidate)]:
+            return candidate
+    raise RuntimeError(f"no connected random map found for seed {seed}")
+
+
+def _cell(point: tuple[float, ...], car_map: CarMap) -> tuple[int, int]:
+    rows, columns = (int(np.ceil(s / GRID)) for s in car_map.size[::-1])
+    return min(int(point[1] / GRID), rows - 1), min(int(point[0] / GRID), columns - 1)
+
+
+def load_map(
+    path: str | Path, sand_colour: tuple[int, int, int] = (230, 200, 60), pixels_per_metre: float = 50.0
+) -> CarMap:
+    """
+    A user map from a file.
+
+    - ``.yaml``/``.yml``/``.json``: ``size: [w, h]``, ``walls: [[x1, y1, x2, y2], ...]`` (or with a
+      5th number, the thickness), ``sand: [[[x, y], ...], ...]``, ``start: [x, y, heading_degrees]``,
+      ``target: [x, y]``, in metres.
+    - ``.png``: dark pixels (all channels < 80) are walls, pixels within 40 of ``sand_colour`` are
+      sand, the green (0, 255, 0) pixel is the start (facing east), the red (255, 0, 0) one the
+      target; ``pixels_per_metre`` sets the scale (bottom row is y = 0).
+
+    :raises ValueError: naming the file and what is wrong with it
+    """
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"map file {path}: does not exist")
+    if path.suffix.lower() == ".png":
+        return _load_png(path, sand_colour, pixels_per_metre)
+    if path.suffix.lower() not in (".yaml", ".yml", ".json"):
+        raise ValueError(f"map file {path}: unknown type {path.suffix!r}; use .yaml, .yml, .json or .png")
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except (yaml.YAMLError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"map file {path}: not valid {path.suffix[1:].upper()}: {error}") from error
+    return _from_dict(data, path)
+
+
+def _from_dict(data: Any, path: Path) -> CarMap:
+    def fail(problem: str) -> ValueError:
+        return ValueError(f"map file {path}: {problem}")
+
+    if not isinstance(data, dict):
+        raise fail("expected a mapping with size, walls, sand, start, target")
+    unknown = set(data) - {"size", "walls", "sand", "start", "target"}
+    if unknown:
+        raise fail(f"unknown key(s) {sorted(unknown)}; expected size, walls, sand, start, target")
+    for key in ("size", "start", "target"):
+        if key not in data:
+            raise fail(f"missing {key!r}")
+    try:
+        width, height = (float(v) for v in data["size"])
+        walls = []
+        for i, wall in enumerate(data.get("walls") or []):
+            if len(wall) not in (4, 5):
+                raise fail(f"wall {i} has {len(wall)} numbers; expected x1, y1, x2, y2[, thickness]")
+            walls.append((*(float(v) for v in wall[:4]), float(wall[4]) if len(wall) == 5 else 0.15))
+        sand = []
+        for i, polygon in enumerate(data.get("sand") or []):
+            points = tuple((float(p[0]), float(p[1])) for p in polygon)
+            if len(points) < 3:
+                raise fail(f"sand polygon {i} has {len(points)} points; at least 3 are needed")
+            sand.append(points)
+        sx, sy, heading = (float(v) for v in data["start"])
+        tx, ty = (float(v) for v in data["target"])
+    except (TypeError, ValueError, IndexError) as error:
+        if isinstance(error, ValueError) and str(error).startswith(f"map file {path}"):
+            raise
+        raise fail(f"malformed numbers ({error})") from error
+    if width <= 0 or height <= 0:
+        raise fail(f"size must be positive, got {width} x {height}")
+    for name, (x, y) in (("start", (sx, sy)), ("target", (tx, ty))):
+        if not (0 < x < width and 0 < y < height):
+            raise fail(f"{name} ({x}, {y}) is outside the {width} x {height} map")
+    return CarMap((width, height), tuple(walls), tuple(sand), (sx, sy, np.deg2rad(heading)), (tx, ty), str(path))
+
+
+def _load_png(path: Path, sand_colour: tuple[int, int, int], pixels_per_metre: float) -> CarMap:
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"map file {path}: not a readable PNG image")
+    rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)[::-1].astype(int)  # row 0 = y 0
+    rows, columns = rgb.shape[:2]
+    scale = 1.0 / pixels_per_metre
+    dark = (rgb < 80).all(axis=2)
+    sandy = (np.abs(rgb - np.array(sand_colour)) <= 40).all(axis=2)
+    marks = {}
+    for name, colour in (("start", (0, 255, 0)), ("target", (255, 0, 0))):
+        where = np.argwhere((np.abs(rgb - np.array(colour)) <= 30).all(axis=2))
+        if len(where) == 0:
+            raise ValueError(f"map file {path}: no {name} pixel (colour {colour}) found")
+        r, c = where.mean(axis=0)
+        marks[name] = ((c + 0.5) * scale, (r + 0.5) * scale)
+    walls = [
+        (c0 * scale, (r + 0.5) * scale, (c1 + 1) * scale, (r + 0.5) * scale, scale) for r, c0, c1 in _row_runs(dark)
+    ]
+    sand = [
+        (
+            (c0 * scale, r * scale),
+            ((c1 + 1) * scale, r * scale),
+            ((c1 + 1) * scale, (r + 1) * scale),
+            (c0 * scale, (r + 1) * scale),
+        )
+        for r, c0, c1 in _row_runs(sandy)
+    ]
+    start = (*marks["start"], 0.0)
+    return CarMap((columns * scale, rows * scale), tuple(walls), tuple(sand), start, marks["target"], str(path))
+
+
+def _row_runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
+    """Horizontal runs of True: (row, first column, last column)."""
+    runs = []
+    for r, row in enumerate(mask):
+        padded = np.concatenate([[False], row, [False]])
+        changes = np.flatnonzero(padded[1:] != padded[:-1])
+        runs.extend((r, int(a), int(b) - 1) for a, b in zip(changes[::2], changes[1::2]))
+    return runs
+
+
+def save_png(
+    car_map: CarMap,
+    path: str | Path,
+    sand_colour: tuple[int, int, int] = (230, 200, 60),
+    pixels_per_metre: float = 50.0,
+) -> Path:
+    """
+    Draw a map as the PNG :func:`load_map` reads (walls dark, sand coloured, start green, target red).
+
+    :return: the path written
+    """
+    columns, rows = (round(s * pixels_per_metre) for s in car_map.size)
+    image = np.full((rows, columns, 3), 255, np.uint8)
+    for polygon in car_map.sand:
+        cv2.fillPoly(image, [np.round(np.array(polygon) * pixels_per_metre).astype(np.int32)], sand_colour)
+    for x1, y1, x2, y2, thickness in car_map.walls:
+        corners = _box_corners(
+            (x1 + x2) / 2, (y1 + y2) / 2, np.hypot(x2 - x1, y2 - y1) / 2, thickness / 2, np.arctan2(y2 - y1, x2 - x1)
+        )
+        cv2.fillPoly(image, [np.round(corners * pixels_per_metre).astype(np.int32)], (0, 0, 0))
+    for point, colour in ((car_map.start[:2], (0, 255, 0)), (car_map.target, (255, 0, 0))):
+        c, r = (int(v * pixels_per_metre) for v in point)
+        image[r, c] = colour
+    path = Path(path)
+    cv2.imwrite(str(path), cv2.cvtColor(image[::-1], cv2.COLOR_RGB2BGR))
+    return path

@@ -1,0 +1,304 @@
+"""SonarCar-v0: a constant-speed car steered by its heading from A to B, sensing walls with three sonars."""
+
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pybullet as p
+from gymnasium import spaces
+
+from envs.bullet import direct_client
+from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map
+from envs.topdown import TopDownCanvas
+
+WALL_MODES: tuple[str, ...] = ("slow", "block")
+# Training draws random maps from these seeds; held-out evaluation maps use seeds from the top of the range.
+RANDOM_MAP_SEEDS = (0, 1_000_000)
+
+
+class SonarCarEnv(gym.Env):
+    """
+    The point-to-point car of *Point-to-Point Navigation with Deep Reinforcement Learning*, in
+    PyBullet: it drives at constant speed, ẋ = v cos φ, ẏ = v sin φ, and chooses its heading φ.
+    Walls are static boxes; the car moves kinematically, and every move is swept with rays of one
+    ``rayTestBatch`` (with the sonars), so it never skips a wall at any speed.
+
+    ## Action Space
+    ``Discrete(3)``: 0 keep the heading, 1 turn by +``turn_angle`` (left), 2 by −``turn_angle``.
+
+    ## Observation Space
+    ``Box([0, 0, 0, -1], [1, 1, 1, 1], (4,), float32)``: the three sonar distances (front, left,
+    right at ``sonar_angles``) divided by ``sonar_range`` (1: nothing in range), and the signed
+    angle from the heading to the target divided by π (positive: the target is to the left).
+
+    ## Rewards
+    The article's eq. (2): ``sand_reward`` (−5) on sand; otherwise ``approach_reward`` (+1) when the
+    distance to the target decreased, else ``life_penalty`` (−2). Touching a wall adds
+    ``wall_reward``; reaching the target adds ``target_reward``.
+
+    ## Walls and sand
+    ``wall_mode="slow"`` (the article): the car may cross a wall, at ``wall_speed_factor`` of its
+    speed, paying ``wall_reward`` each step it touches one. ``"block"``: a wall stops it. Sand slows
+    it to ``sand_speed_factor``.
+
+    ## Starting State
+    The map's start pose. Maps: ``"open"``, ``"obstacles"``, ``"corridor"``, ``"u_trap"`` (the
+    article's Fig. 9), ``"random"`` (a new seeded map each reset, drawn from seeds in
+    ``RANDOM_MAP_SEEDS``; ``map_seed`` fixes one), or the path of a ``.yaml``/``.json``/``.png``
+    file (see :func:`envs.car_maps.load_map`).
+
+    ## Episode End
+    Terminated within ``target_radius`` of the target (with ``alternate_targets=True`` the start
+    and the target swap instead and the task goes on, as in the Kivy original); truncated after 400
+    steps (``max_episode_steps`` at registration).
+
+    ## Info
+    ``is_success`` (target reached this step), ``distance`` to the target, ``position``,
+    ``heading``, ``on_sand``, ``touching_wall``, ``map`` (its name).
+
+    :param map: map name or file
+    :param map_seed: seed of a fixed random map (with ``map="random"``)
+    :param speed: metres per step
+    :param turn_angle: degrees per turn action
+    :param sonar_angles: degrees of the front, left and right sonars from the heading
+    :param sonar_range: metres
+    :param car_radius: metres, for wall contact
+    :param target_radius: metres
+    :param life_penalty: reward of a step that does not get closer
+    :param approach_reward: reward of a step that gets closer
+    :param sand_reward: reward of a step on sand
+    :param wall_reward: added when touching a wall
+    :param target_reward: added on reaching the target
+    :param wall_mode: ``"slow"`` or ``"block"``
+    :param wall_speed_factor: speed factor inside a wall (slow mode)
+    :param sand_speed_factor: speed factor on sand
+    :param alternate_targets: swap start and target on arrival instead of ending
+    :param render_mode: ``"rgb_array"`` or ``None``
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        map: str = "obstacles",
+        map_seed: int | None = None,
+        speed: float = 0.1,
+        turn_angle: float = 20.0,
+        sonar_angles: tuple[float, float, float] = (0.0, 45.0, -45.0),
+        sonar_range: float = 2.0,
+        car_radius: float = 0.15,
+        target_radius: float = 0.3,
+        life_penalty: float = -2.0,
+        approach_reward: float = 1.0,
+        sand_reward: float = -5.0,
+        wall_reward: float = -5.0,
+        target_reward: float = 10.0,
+        wall_mode: str = "slow",
+        wall_speed_factor: float = 0.2,
+        sand_speed_factor: float = 0.5,
+        alternate_targets: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if wall_mode not in WALL_MODES:
+            raise ValueError(f"wall_mode={wall_mode!r} is unknown; expected one of {WALL_MODES}")
+        for name, value in (("speed", speed), ("sonar_range", sonar_range), ("car_radius", car_radius)):
+            if not value > 0:
+                raise ValueError(f"{name}={value!r} must be > 0")
+        if not 0 < turn_angle <= 180:
+            raise ValueError(f"turn_angle={turn_angle!r} must lie in (0, 180] degrees")
+        if len(sonar_angles) != 3:
+            raise ValueError(f"sonar_angles={sonar_angles!r}: three sonars (front, left, right)")
+        for name, value in (("wall_speed_factor", wall_speed_factor), ("sand_speed_factor", sand_speed_factor)):
+            if not 0 <= value <= 1:
+                raise ValueError(f"{name}={value!r} must lie in [0, 1]")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
+        if map != "random" and map not in BUILTIN_MAPS and not Path(map).suffix:
+            builtin_map(map)  # raises the error that names the choices
+        self.map_source, self.map_seed = map, map_seed
+        self.speed, self.turn = speed, math.radians(turn_angle)
+        self.sonar_angles = tuple(math.radians(a) for a in sonar_angles)
+        self.sonar_range, self.car_radius, self.target_radius = sonar_range, car_radius, target_radius
+        self.life_penalty, self.approach_reward, self.sand_reward = life_penalty, approach_reward, sand_reward
+        self.wall_reward, self.target_reward = wall_reward, target_reward
+        self.wall_mode, self.wall_speed_factor, self.sand_speed_factor = wall_mode, wall_speed_factor, sand_speed_factor
+        self.alternate_targets = alternate_targets
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(
+            np.array([0, 0, 0, -1], np.float32), np.array([1, 1, 1, 1], np.float32), dtype=np.float32
+        )
+        self.action_space = spaces.Discrete(3)
+        self.client = direct_client()
+        self.car_map: CarMap | None = None
+        if map == "random":
+            self._build(random_map(RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed))
+        else:
+            self._build(builtin_map(map) if map in BUILTIN_MAPS else load_map(map))
+        self.x, self.y, self.heading = self.car_map.start
+        self.target = self.car_map.target
+        self._trail: list[tuple[float, float]] = []
+        self._sonar_hits: list[tuple[float, float]] = []
+        self._distance = 0.0
+
+    def _build(self, car_map: CarMap) -> None:
+        """(Re)create the walls of a map; the sand and the wall contact tests use rasters."""
+        if car_map == self.car_map:
+            return
+        self.client.resetSimulation()
+        for cx, cy, half_length, half_width, angle in car_map.wall_boxes():
+            shape = self.client.createCollisionShape(p.GEOM_BOX, halfExtents=[half_length, half_width, 0.3])
+            self.client.createMultiBody(0, shape, -1, [cx, cy, 0.3], self.client.getQuaternionFromEuler([0, 0, angle]))
+        self.car_map = car_map
+        self._sand = car_map.raster(walls=False)
+        self._wall_contact = car_map.raster(walls=True, inflate=self.car_radius)
+
+    def _cell(self, x: float, y: float) -> tuple[int, int]:
+        rows, columns = self._sand.shape
+        return min(max(int(y / GRID), 0), rows - 1), min(max(int(x / GRID), 0), columns - 1)
+
+    # --- sensing --------------------------------------------------------------------------------
+
+    def _cast(self, motion: tuple[float, float] | None = None) -> tuple[list[float] | None, float]:
+        """
+        One ``rayTestBatch``: with ``motion`` (dx, dy), three parallel rays sweeping the car's width
+        along it and the three sonars from where it would end; without, the sonars from here.
+
+        :return: (sonar distances in metres, or None if the motion is cut short; free fraction of it)
+        """
+        x, y = self.x, self.y
+        starts, ends = [], []
+        if motion is not None:
+            dx, dy = motion
+            length = math.hypot(dx, dy)
+            ux, uy = dx / length, dy / length
+            reach = length + self.car_radius
+            for offset in (0.0, self.car_radius, -self.car_radius):
+                sx, sy = x - uy * offset, y + ux * offset
+                starts.append((sx, sy, 0.1))
+                ends.append((sx + ux * reach, sy + uy * reach, 0.1))
+            x, y = x + dx, y + dy
+        for angle in self.sonar_angles:
+            direction = self.heading + angle
+            starts.append((x, y, 0.1))
+            ends.append((x + self.sonar_range * math.cos(direction), y + self.sonar_range * math.sin(direction), 0.1))
+        hits = self.client.rayTestBatch(starts, ends)
+        free = 1.0
+        if motion is not None:
+            nearest = min(hit[2] for hit in hits[:3])
+            if nearest < 1.0:
+                free = max(0.0, (nearest * reach - self.car_radius - 0.01) / length)
+                if free < 1.0:
+                    return None, free
+        sonars = [hit[2] * self.sonar_range for hit in hits[-3:]]
+        self._sonar_hits = [
+            (x + d * math.cos(self.heading + a), y + d * math.sin(self.heading + a))
+            for d, a in zip(sonars, self.sonar_angles)
+        ]
+        return sonars, free
+
+    def _observation(self, sonars: list[float]) -> np.ndarray:
+        bearing = math.atan2(self.target[1] - self.y, self.target[0] - self.x)
+        angle = (bearing - self.heading + math.pi) % (2 * math.pi) - math.pi
+        return np.array([*(s / self.sonar_range for s in sonars), angle / math.pi], dtype=np.float32)
+
+    def _info(self, success: bool, on_sand: bool, touching: bool) -> dict[str, Any]:
+        return {
+            "is_success": success,
+            "distance": self._distance,
+            "position": (self.x, self.y),
+            "heading": self.heading,
+            "on_sand": on_sand,
+            "touching_wall": touching,
+            "map": self.car_map.name,
+        }
+
+    # --- gymnasium API --------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        if self.map_source == "random" and self.map_seed is None:
+            self._build(random_map(int(self.np_random.integers(*RANDOM_MAP_SEEDS))))
+        self.x, self.y, self.heading = self.car_map.start
+        self.target = self.car_map.target
+        self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)
+        self._trail = [(self.x, self.y)]
+        sonars, _ = self._cast()
+        return self._observation(sonars), self._info(False, False, False)
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        if not self.action_space.contains(action):
+            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        action = int(action)
+        if action:
+            self.heading += self.turn if action == 1 else -self.turn
+        row, column = self._cell(self.x, self.y)
+        on_sand = bool(self._sand[row, column])
+        touching = bool(self._wall_contact[row, column])
+        speed = self.speed * (self.sand_speed_factor if on_sand else 1.0)
+        if touching and self.wall_mode == "slow":
+            speed *= self.wall_speed_factor
+        motion = (speed * math.cos(self.heading), speed * math.sin(self.heading)) if speed > 0 else None
+        sonars, free = self._cast(motion)
+        if motion is not None:
+            # A wall ahead: stop at it ("block"), or go into it at the slow speed ("slow").
+            fraction = 1.0 if free >= 1.0 else (free if self.wall_mode == "block" else self.wall_speed_factor)
+            touching = touching or free < 1.0
+            self.x += motion[0] * fraction
+            self.y += motion[1] * fraction
+        if sonars is None:
+            sonars, _ = self._cast()
+        self._trail.append((self.x, self.y))
+        previous, self._distance = self._distance, math.hypot(self.target[0] - self.x, self.target[1] - self.y)
+        on_sand = bool(self._sand[self._cell(self.x, self.y)])
+        if on_sand:
+            reward = self.sand_reward
+        else:
+            reward = self.approach_reward if self._distance < previous else self.life_penalty
+        if touching:
+            reward += self.wall_reward
+        success = self._distance <= self.target_radius
+        terminated = False
+        if success:
+            reward += self.target_reward
+            if self.alternate_targets:
+                self.target = self.car_map.start[:2] if self.target == self.car_map.target else self.car_map.target
+                self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)
+            else:
+                terminated = True
+        return self._observation(sonars), float(reward), terminated, False, self._info(success, on_sand, touching)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        width, height = self.car_map.size
+        canvas = TopDownCanvas((-0.1, -0.1, width + 0.1, height + 0.1), pixels_per_metre=60, background=(60, 60, 60))
+        canvas.rect(0, 0, width, height, (235, 235, 228))
+        for polygon in self.car_map.sand:
+            canvas.polygon(polygon, (230, 200, 60))
+        for cx, cy, half_length, half_width, angle in self.car_map.wall_boxes():
+            c, s = math.cos(angle), math.sin(angle)
+            corners = [
+                (cx + a * c - b * s, cy + a * s + b * c)
+                for a, b in (
+                    (half_length, half_width),
+                    (-half_length, half_width),
+                    (-half_length, -half_width),
+                    (half_length, -half_width),
+                )
+            ]
+            canvas.polygon(corners, (90, 80, 40))
+        canvas.circle(self.car_map.start[:2], 0.08, (60, 160, 60))
+        canvas.circle(self.target, self.target_radius, (220, 40, 40), thickness=2)
+        canvas.circle(self.target, 0.07, (220, 40, 40))
+        canvas.path(self._trail, (40, 90, 200))
+        for hit in self._sonar_hits:
+            canvas.line((self.x, self.y), hit, (250, 140, 0), 1)
+        canvas.robot((self.x, self.y, self.heading), 0.14, 0.08, (40, 110, 230))
+        return canvas.image
+
+    def close(self) -> None:
+        if getattr(self, "client", None) is not None:
+            self.client.disconnect()
+            self.client = None

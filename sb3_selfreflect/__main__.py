@@ -1,0 +1,7 @@
+"""``python -m sb3_selfreflect ...``: the same as the ``sb3-selfreflect`` command."""
+
+import sys
+
+from sb3_selfreflect.cli import main
+
+sys.exit(main())

@@ -1,0 +1,166 @@
+"""
+``sb3-selfreflect``: rl-zoo3's train, enjoy, record-video and hyperparameter search with
+SelfReflectAC and the worlds registered, the same flags; plus this project's own commands.
+
+    sb3-selfreflect train --algo selfreflect_ac --env GridHoming-v0 --conf-file zoo_configs/selfreflect_ac.yml
+    sb3-selfreflect enjoy --algo selfreflect_ac --env GridHoming-v0 -f logs
+    sb3-selfreflect record-video --algo a2c --env SonarCar-v0 -f logs
+    sb3-selfreflect optimize --algo selfreflect_ac --env GridHoming-v0 --storage sqlite:///study.db --study-name s
+"""
+
+import difflib
+import inspect
+import os
+import random
+import runpy
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import yaml
+
+USAGE = (
+    "usage: sb3-selfreflect {train,enjoy,record-video,optimize} [rl-zoo3 flags...]\n"
+    "       sb3-selfreflect <command> --help   for the flags (they are rl-zoo3's)\n"
+    "       set SB3_SELFREFLECT_DEBUG=1 to see tracebacks"
+)
+
+
+class UsageError(Exception):
+    """A mistake in what the user asked for, reported in one line."""
+
+
+def _flag(argv: list[str], *names: str) -> str | None:
+    for i, arg in enumerate(argv):
+        for name in names:
+            if arg == name and i + 1 < len(argv):
+                return argv[i + 1]
+            if arg.startswith(name + "="):
+                return arg.split("=", 1)[1]
+    return None
+
+
+def check_config(argv: list[str]) -> None:
+    """
+    Check the YAML entry rl-zoo3 is about to use, so that a mistake is named before any training:
+    a missing entry, an unknown hyperparameter.
+
+    :raises UsageError: naming the file, the entry and the problem
+    """
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_selfreflect.zoo import ZOO_KEYS
+
+    algo, env_id, conf = _flag(argv, "--algo") or "ppo", _flag(argv, "--env"), _flag(argv, "-conf", "--conf-file")
+    if algo not in ALGOS:
+        raise UsageError(f"unknown --algo {algo!r}; expected one of {sorted(ALGOS)}")
+    if env_id is not None and env_id not in gym.registry:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
+        raise UsageError(f"unknown --env {env_id!r}" + (f"; did you mean {close[0]!r}?" if close else ""))
+    if conf is None or env_id is None:
+        return
+    path = Path(conf)
+    if not path.is_file():
+        raise UsageError(f"config file {conf}: does not exist")
+    try:
+        entries = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise UsageError(f"config file {conf}: not valid YAML: {error}".replace("\n", " ")) from error
+    if env_id not in entries:
+        if "default" in entries:
+            return
+        raise UsageError(f"config file {conf}: no entry for {env_id!r} (entries: {', '.join(map(str, entries))})")
+    accepted = set(inspect.signature(ALGOS[algo].__init__).parameters) - {"self", "env", "_init_setup_model"}
+    unknown = sorted(set(entries[env_id]) - accepted - ZOO_KEYS)
+    if unknown:
+        raise UsageError(f"config file {conf}, entry {env_id}: unknown hyperparameter(s) {unknown} for {algo}")
+
+
+def prepare_study(argv: list[str], attempts: int = 20) -> None:
+    """
+    Create the Optuna study of ``--storage``/``--study-name`` before rl-zoo3 does: workers that
+    start together on one database otherwise race to create its tables. rl-zoo3 then loads it.
+    """
+    import optuna
+
+    storage, name = _flag(argv, "--storage"), _flag(argv, "--study-name")
+    if storage is None or name is None or storage.endswith(".log"):
+        return  # no shared study, or rl-zoo3's journal file, which locks by itself
+    for attempt in range(attempts):
+        try:
+            optuna.create_study(storage=storage, study_name=name, load_if_exists=True, direction="maximize")
+            return
+        except Exception as error:  # the other worker's half-made schema: a database error of any driver
+            if attempt == attempts - 1:
+                raise UsageError(f"cannot open the study {name!r} on {storage}: {error}".splitlines()[0]) from error
+            time.sleep(0.2 + 0.3 * random.random())
+
+
+def _train() -> None:
+    from rl_zoo3.train import train
+
+    train()
+
+
+def _enjoy() -> None:
+    from rl_zoo3.enjoy import enjoy
+
+    enjoy()
+
+
+def _record_video() -> None:
+    runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=True)
+
+
+COMMANDS: dict[str, tuple[Callable[[], None], list[str]]] = {
+    "train": (_train, []),
+    "optimize": (_train, ["--optimize-hyperparameters"]),
+    "enjoy": (_enjoy, []),
+    "record-video": (_record_video, []),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    :param argv: command and flags (default: ``sys.argv[1:]``)
+    :return: exit status: 0 done, 2 a usage or input error (one line on stderr)
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(USAGE)
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"sb3-selfreflect: unknown command {command!r}\n{USAGE}", file=sys.stderr)
+        return 2
+    run, extra = COMMANDS[command]
+    from sb3_selfreflect.zoo import register
+
+    register()
+    saved = sys.argv
+    sys.argv = [f"sb3-selfreflect {command}", *extra, *rest]
+    try:
+        if "-h" not in rest and "--help" not in rest:
+            check_config(rest)
+            if command == "optimize":
+                prepare_study(rest)
+        run()
+    except UsageError as error:
+        print(f"sb3-selfreflect {command}: error: {error}", file=sys.stderr)
+        return 2
+    except (ValueError, TypeError, KeyError, FileNotFoundError, AssertionError) as error:
+        if os.environ.get("SB3_SELFREFLECT_DEBUG"):
+            traceback.print_exc()
+        message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        print(f"sb3-selfreflect {command}: error: {type(error).__name__}: {message}", file=sys.stderr)
+        return 2
+    finally:
+        sys.argv = saved
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""
+rl-zoo3 glue. rl-zoo3 has no plug-in hook for a new algorithm and parses ``--gym-packages`` after
+``--algo``, so :func:`register` adds SelfReflectAC to its registries (algorithm, Optuna sampler,
+trial converter), imports the worlds, and mends a flaw: ``env_kwargs`` from the YAML never reach
+the evaluation env, and ``record_video`` ignores the YAML's ``env_kwargs`` altogether.
+"""
+
+from typing import Any
+
+import optuna
+from rl_zoo3 import exp_manager, hyperparams_opt, utils
+
+import envs  # noqa: F401  (registers the environment ids)
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC
+
+ALGO_ID = "selfreflect_ac"
+# Keys of an rl-zoo3 YAML entry that are not hyperparameters of the algorithm.
+ZOO_KEYS = frozenset(
+    {
+        "n_envs",
+        "n_timesteps",
+        "policy",
+        "normalize",
+        "env_wrapper",
+        "vec_env_wrapper",
+        "callback",
+        "env_kwargs",
+        "frame_stack",
+        "monitor_kwargs",
+        "normalize_kwargs",
+    }
+)
+
+
+def sample_selfreflect_ac_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """
+    Optuna sampler of SelfReflectAC's hyperparameters (rl-zoo3's sampler signature).
+
+    :param trial: the trial
+    :param n_actions: unused
+    :param n_envs: unused
+    :param additional_args: unused
+    :return: hyperparameters for the constructor
+    """
+    sampled = {
+        "learning_rate": trial.suggest_float("learning_rate", 0.01, 2.0, log=True),
+        "actor_learning_rate": trial.suggest_float("actor_learning_rate", 0.01, 200.0, log=True),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.01, 0.2, log=True),
+        "trace_mode": trial.suggest_categorical("trace_mode", ["conjugate", "accumulating"]),
+        "beta_rule": trial.suggest_categorical("beta_rule", ["PR", "FR", "HS"]),
+        "trace_lambda": trial.suggest_float("trace_lambda", 0.0, 0.99),
+        "lambda_max": trial.suggest_float("lambda_max", 0.3, 1.0),
+        "exploration_initial_eps": trial.suggest_float("exploration_initial_eps", 0.0, 0.5),
+    }
+    trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
+    return convert_selfreflect_ac_params(sampled)
+
+
+def convert_selfreflect_ac_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """
+    Sampled values → constructor hyperparameters (what ``--trial-id`` loads from a study).
+
+    :param sampled: the trial's parameters
+    :return: hyperparameters
+    """
+    params = dict(sampled)
+    params["gamma"] = 1 - params.pop("one_minus_gamma")
+    return params
+
+
+class ExperimentManager(exp_manager.ExperimentManager):
+    """rl-zoo3's experiment manager, with the YAML's ``env_kwargs`` given to the evaluation env too."""
+
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[override]
+        result = super()._preprocess_hyperparams(hyperparams)
+        # rl-zoo3 bound eval_env_kwargs to the (empty) command-line env_kwargs before reading the YAML.
+        if self._eval_env_kwargs_args is None:
+            self.eval_env_kwargs = self.env_kwargs
+        return result
+
+
+_stock_create_test_env = utils.create_test_env
+
+
+def create_test_env(
+    *args: Any, hyperparams: dict[str, Any] | None = None, env_kwargs: dict[str, Any] | None = None, **kwargs: Any
+):
+    """rl-zoo3's ``create_test_env``, with the saved config's ``env_kwargs`` under the given ones."""
+    hyperparams = dict(hyperparams or {})
+    merged = {**(hyperparams.pop("env_kwargs", None) or {}), **(env_kwargs or {})}
+    return _stock_create_test_env(*args, hyperparams=hyperparams, env_kwargs=merged, **kwargs)
+
+
+def register() -> None:
+    """Make ``selfreflect_ac`` and the worlds known to rl-zoo3 (idempotent)."""
+    import rl_zoo3.train
+
+    utils.ALGOS[ALGO_ID] = SelfReflectAC
+    hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_ID] = sample_selfreflect_ac_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER[ALGO_ID] = convert_selfreflect_ac_params
+    rl_zoo3.train.ExperimentManager = ExperimentManager
+    # record_video runs as a fresh __main__ and imports create_test_env from rl_zoo3.utils.
+    utils.create_test_env = create_test_env

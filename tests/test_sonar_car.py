@@ -1,0 +1,222 @@
+"""SonarCar-v0: API conformance, maps, sonar geometry, walls, sand, rewards, map files."""
+
+import math
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import envs  # noqa: F401  (registers the ids)
+from envs.car_maps import BUILTIN_MAPS, CarMap, load_map, random_map, save_png
+from envs.sonar_car import SonarCarEnv
+
+
+@pytest.mark.parametrize("name", [*BUILTIN_MAPS, "random"])
+def test_checkers_pass_for_every_builtin_map(name: str) -> None:
+    env = gym.make("SonarCar-v0", map=name)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped, warn=False)
+    assert env.observation_space == gym.spaces.Box(
+        np.array([0, 0, 0, -1], np.float32), np.array([1, 1, 1, 1], np.float32), dtype=np.float32
+    )
+    env.close()
+
+
+def test_registration_and_truncation() -> None:
+    env = gym.make("SonarCar-v0", map="open")
+    assert env.spec.max_episode_steps == 400
+    env.reset(seed=0)
+    ends = [env.step(1)[2:4] for _ in range(400)]  # circling never arrives
+    assert ends[-1] == (False, True) and not any(map(any, ends[:-1]))
+
+
+def test_same_seed_same_actions_identical() -> None:
+    actions = np.random.default_rng(0).integers(0, 3, 300)
+    runs = []
+    for _ in range(2):
+        env = gym.make("SonarCar-v0", map="random")
+        obs, _ = env.reset(seed=7)
+        trace = [obs]
+        for action in actions:
+            obs, reward, terminated, truncated, _ = env.step(int(action))
+            trace.append(np.append(obs, reward))
+            if terminated or truncated:
+                trace.append(env.reset()[0])
+        runs.append(np.concatenate(trace))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def scripted(walls=(), sand=(), start=(1.0, 3.0, 0.0), target=(7.0, 3.0), **kwargs) -> SonarCarEnv:
+    env = SonarCarEnv(map="open", **kwargs)
+    env._build(CarMap((8.0, 6.0), tuple(walls), tuple(sand), start, target, "scripted"))
+    env.reset(seed=0)
+    return env
+
+
+def test_sonars_read_the_true_distances() -> None:
+    # A wall across at x = 3 (face at 2.95), the border at y = 6 and y = 0.
+    env = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], start=(1.0, 3.0, 0.0), sonar_range=4.0)
+    obs, _ = env.reset(seed=0)
+    front, left, right, angle = obs * [4, 4, 4, math.pi]
+    assert front == pytest.approx(1.95, abs=1e-3)
+    # At ±45° the left ray meets the wall face x = 2.95 after 1.95 / cos 45° = 2.758 m (y = 4.95 < 6).
+    assert left == pytest.approx(1.95 / math.cos(math.pi / 4), abs=1e-3)
+    assert right == pytest.approx(1.95 / math.cos(math.pi / 4), abs=1e-3)
+    assert angle == pytest.approx(0.0, abs=1e-6)
+    env = scripted(start=(4.0, 3.0, math.pi / 2), sonar_range=2.0)
+    obs, _ = env.reset(seed=0)
+    assert obs[0] == 1.0  # 3 m to the north border: out of range
+    assert obs[3] == pytest.approx(-0.5 + math.atan2(0, 3.0) / math.pi, abs=1e-6)  # target 90° to the right
+
+
+@pytest.mark.parametrize("speed", [0.1, 0.5, 3.0])
+def test_driving_straight_into_a_wall_never_passes_it(speed: float) -> None:
+    env = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], speed=speed, wall_mode="block")
+    for _ in range(40):
+        _, reward, _, _, info = env.step(0)
+        assert info["position"][0] < 2.95 - env.car_radius + 1e-6
+    assert info["touching_wall"] and reward < 0
+    slow = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], speed=speed, wall_mode="slow")
+    xs = []
+    for _ in range(40):
+        _, _, _, _, info = slow.step(0)
+        xs.append(info["position"][0])
+        if info["touching_wall"]:
+            # In the article's mode the car crosses, but slowly: never more than the slow speed a step.
+            assert np.diff(xs[-2:]).max(initial=0) <= speed * slow.wall_speed_factor + 1e-9 or len(xs) == 1
+
+
+def test_rewards_follow_the_article() -> None:
+    env = scripted(sand=[((2.0, 2.0), (3.0, 2.0), (3.0, 4.0), (2.0, 4.0))], start=(1.5, 3.0, 0.0))
+    _, reward, _, _, info = env.step(0)  # toward the target
+    assert reward == 1.0 and not info["on_sand"]
+    rewards = [env.step(0)[1] for _ in range(8)]  # into the sand patch at x = 2
+    assert rewards[:3] == [1.0, 1.0, 1.0] and rewards[-1] == -5.0
+    env = scripted(start=(1.5, 3.0, math.pi))  # facing away
+    assert env.step(0)[1] == -2.0
+    env = scripted(sand=[((1.0, 2.0), (3.0, 2.0), (3.0, 4.0), (1.0, 4.0))], start=(1.5, 3.0, 0.0))
+    _, reward, _, _, info = env.step(0)
+    assert info["on_sand"] and reward == -5.0
+    near = scripted(start=(6.65, 3.0, 0.0), target_reward=10.0)
+    _, reward, terminated, _, info = near.step(0)
+    assert terminated and info["is_success"] and reward == 1.0 + 10.0
+
+
+def test_sand_slows_the_car() -> None:
+    env = scripted(sand=[((0.5, 2.0), (3.0, 2.0), (3.0, 4.0), (0.5, 4.0))], start=(1.0, 3.0, 0.0), speed=0.2)
+    before = env.x
+    env.step(0)
+    assert env.x - before == pytest.approx(0.2 * env.sand_speed_factor)
+
+
+def test_alternate_targets_keep_going() -> None:
+    env = scripted(start=(6.65, 3.0, 0.0), alternate_targets=True)
+    _, _, terminated, _, info = env.step(0)
+    assert info["is_success"] and not terminated and env.target == (6.65, 3.0)  # back to the start
+
+
+def test_random_maps_are_seeded_and_connected() -> None:
+    assert random_map(5) == random_map(5) and random_map(5) != random_map(6)
+    for seed in range(20):
+        assert random_map(seed).connected(0.25)
+    env = gym.make("SonarCar-v0", map="random")
+    names = {env.reset(seed=s)[1]["map"] for s in range(5)}
+    assert len(names) == 5
+    fixed = gym.make("SonarCar-v0", map="random", map_seed=1_000_003)
+    assert {fixed.reset(seed=s)[1]["map"] for s in range(3)} == {"random:1000003"}
+
+
+def test_u_trap_blocks_the_straight_line() -> None:
+    env = gym.make("SonarCar-v0", map="u_trap", wall_mode="block")
+    env.reset(seed=0)
+    for _ in range(80):
+        _, _, terminated, _, info = env.step(0)
+    assert not terminated and info["touching_wall"] and info["position"][0] < 4.5
+
+
+def test_render_draws_the_world() -> None:
+    env = gym.make("SonarCar-v0", map="obstacles", render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(20):
+        env.step(0)
+    second = env.render()
+    assert first.shape == second.shape == (372, 492, 3)
+    assert (np.abs(first.astype(int) - second.astype(int)).sum(axis=2) > 0).sum() > 100
+
+
+def test_yaml_and_json_map_files(tmp_path) -> None:
+    data = dict(
+        size=[6, 4], walls=[[3, 0.5, 3, 3.5]], sand=[[[1, 1], [2, 1], [2, 2]]], start=[0.5, 2, 0], target=[5.5, 2]
+    )
+    (tmp_path / "m.yaml").write_text(yaml.safe_dump(data))
+    car_map = load_map(tmp_path / "m.yaml")
+    assert car_map.size == (6.0, 4.0) and car_map.walls[0] == (3.0, 0.5, 3.0, 3.5, 0.15)
+    env = gym.make("SonarCar-v0", map=str(tmp_path / "m.yaml"))
+    assert env.reset(seed=0)[1]["map"].endswith("m.yaml")
+    (tmp_path / "m.json").write_text('{"size": [6, 4], "start": [1, 1, 90], "target": [5, 3]}')
+    assert load_map(tmp_path / "m.json").start[2] == pytest.approx(math.pi / 2)
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ("size: [6, 4]\nstart: [1, 1, 0]\n", "missing 'target'"),
+        ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [9, 1]\n", r"target \(9.0, 1.0\) is outside"),
+        ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [5, 1]\nwalls: [[1, 2, 3]]\n", "wall 0 has 3 numbers"),
+        ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [5, 1]\nlava: []\n", r"unknown key\(s\) \['lava'\]"),
+        ("size: [6, 4]\nstart: [1, one, 0]\ntarget: [5, 1]\n", "malformed numbers"),
+        ("size: [6, 4\n", "not valid YAML"),
+        ("- 1\n- 2\n", "expected a mapping"),
+    ],
+)
+def test_malformed_map_files_name_the_file_and_the_problem(tmp_path, content: str, message: str) -> None:
+    path = tmp_path / "broken.yaml"
+    path.write_text(content)
+    with pytest.raises(ValueError, match=rf"map file .*broken\.yaml: .*{message}"):
+        load_map(path)
+    with pytest.raises(ValueError, match=r"broken\.yaml"):
+        gym.make("SonarCar-v0", map=str(path))
+
+
+def test_png_map_round_trip(tmp_path) -> None:
+    original = CarMap(
+        (6.0, 4.0),
+        ((3.0, 0.5, 3.0, 3.5, 0.2), (1.0, 3.0, 2.5, 3.0, 0.2)),
+        (((4.0, 0.5), (5.0, 0.5), (5.0, 1.5), (4.0, 1.5)),),
+        (0.5, 2.0, 0.0),
+        (5.5, 2.5),
+    )
+    path = save_png(original, tmp_path / "drawn.png")
+    loaded = load_map(path)
+    assert loaded.size == original.size
+    assert np.hypot(*np.subtract(loaded.target, original.target)) < 0.05
+    assert np.hypot(*np.subtract(loaded.start[:2], original.start[:2])) < 0.05
+    for walls in (True, False):
+        a, b = original.raster(walls=walls), loaded.raster(walls=walls)
+        assert a.shape == b.shape
+        assert (a != b).mean() < 0.02, "the drawn walls and sand come back (up to a pixel at edges)"
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((40, 60, 3), 255, np.uint8))
+    with pytest.raises(ValueError, match=r"blank\.png: no start pixel"):
+        load_map(blank)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (dict(map="maze"), "map='maze' is unknown"),
+        (dict(wall_mode="bounce"), "wall_mode='bounce'"),
+        (dict(speed=-1.0), "speed=-1.0"),
+        (dict(turn_angle=0.0), "turn_angle=0.0"),
+        (dict(sonar_angles=(0.0, 45.0)), "three sonars"),
+        (dict(map="missing.yaml"), "missing.yaml: does not exist"),
+    ],
+)
+def test_bad_kwargs_are_named(kwargs: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        gym.make("SonarCar-v0", **kwargs)

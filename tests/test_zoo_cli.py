@@ -1,0 +1,174 @@
+"""The sb3-selfreflect command line (rl-zoo3 underneath), run for real as subprocesses."""
+
+import os
+import shutil
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import optuna
+import pytest
+import yaml
+from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "zoo_configs"
+CLI = shutil.which("sb3-selfreflect") or "sb3-selfreflect"
+
+
+def cli(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([CLI, *args], cwd=cwd, capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def tags(folder: Path) -> dict[str, set[str]]:
+    found: dict[str, set[str]] = {}
+    for events in folder.rglob("events.out.tfevents*"):
+        for event in EventFileLoader(str(events)).Load():
+            for value in event.summary.value:
+                found.setdefault(value.metadata.plugin_data.plugin_name, set()).add(value.tag)
+    return found
+
+
+def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
+    run = cli(
+        "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
+        "--conf-file", str(CONFIGS / "selfreflect_ac.yml"),
+        "-n", "3000", "-f", "logs", "-tb", "tb", "--seed", "0", cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    model = tmp_path / "logs/selfreflect_ac/GridHoming-v0_1/GridHoming-v0.zip"
+    assert model.exists()
+    config = yaml.load((model.parent / "GridHoming-v0/config.yml").read_text(), Loader=yaml.UnsafeLoader)
+    assert dict(config)["actor_learning_rate"] == 50.0
+    found = tags(tmp_path / "tb")
+    assert {
+        "train/td_error",
+        "train/lambda_critic",
+        "train/beta_actor",
+        "reflection/reflected",
+        "rollout/ep_len_mean",
+    } <= found["scalars"]
+    assert {"figures/steps_per_episode", "figures/parameters"} <= found["images"]
+    assert {"weights/actor_forward", "weights/critic"} <= found["histograms"]
+    assert "_hparams_/experiment" in found["hparams"]
+    enjoy = cli(
+        "enjoy",
+        "--algo",
+        "selfreflect_ac",
+        "--env",
+        "GridHoming-v0",
+        "-f",
+        "logs",
+        "-n",
+        "50",
+        "--no-render",
+        cwd=tmp_path,
+    )
+    assert enjoy.returncode == 0, enjoy.stderr[-2000:]
+    assert "GridHoming-v0.zip" in enjoy.stdout
+
+
+def test_train_a2c_sonar_car_then_record_a_video(tmp_path) -> None:
+    run = cli(
+        "train", "--algo", "a2c", "--env", "SonarCar-v0", "--conf-file", str(CONFIGS / "a2c.yml"),
+        "-n", "600", "-f", "logs", "--seed", "0", cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert (tmp_path / "logs/a2c/SonarCar-v0_1/SonarCar-v0.zip").exists()
+    video = cli(
+        "record-video", "--algo", "a2c", "--env", "SonarCar-v0", "-f", "logs", "-n", "40", "-o", "video", cwd=tmp_path
+    )
+    assert video.returncode == 0, video.stderr[-2000:]
+    (mp4,) = list((tmp_path / "video").glob("*.mp4"))
+    capture = cv2.VideoCapture(str(mp4))
+    ok, frame = capture.read()
+    assert ok and frame.shape == (372, 492, 3), "the top-down render of the trained world"
+    assert capture.get(cv2.CAP_PROP_FRAME_COUNT) >= 40
+
+
+def test_python_dash_m_works_the_same(tmp_path) -> None:
+    run = subprocess.run(
+        [sys.executable, "-m", "sb3_selfreflect", "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
+         "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "logs"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert (tmp_path / "logs/selfreflect_ac/GridHoming-v0_1/GridHoming-v0.zip").exists()
+
+
+def test_optimize_two_workers_share_one_study(tmp_path) -> None:
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+
+    def worker(index: int) -> subprocess.CompletedProcess:
+        return cli(
+            "optimize", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
+            "--conf-file", str(CONFIGS / "selfreflect_ac.yml"),
+            "-n", "300", "--n-trials", "1", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
+            "--storage", storage, "--study-name", "shared", "--eval-episodes", "1", "--n-evaluations", "1",
+            "-f", f"logs{index}", "--seed", str(index), cwd=tmp_path,
+        )  # fmt: skip
+
+    with ThreadPoolExecutor(2) as pool:
+        runs = list(pool.map(worker, [1, 2]))
+    for run in runs:
+        assert run.returncode == 0, run.stderr[-2000:]
+    study = optuna.load_study(study_name="shared", storage=storage)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    assert study.trials[0].params != study.trials[1].params
+
+
+def test_yaml_env_kwargs_reach_the_evaluation_env(tmp_path) -> None:
+    from rl_zoo3.exp_manager import ExperimentManager as StockManager
+
+    from sb3_selfreflect.zoo import ExperimentManager, register
+
+    register()
+    managers = {}
+    for name, manager_class in (("stock", StockManager), ("mended", ExperimentManager)):
+        manager = manager_class(
+            args=None,
+            algo="a2c",
+            env_id="SonarCar-v0",
+            log_folder=str(tmp_path),
+            config=str(CONFIGS / "a2c.yml"),
+            verbose=0,
+        )
+        hyperparams, _ = manager.read_hyperparameters()
+        manager._preprocess_hyperparams(hyperparams)
+        managers[name] = manager
+    expected = {"map": "random", "wall_mode": "block"}
+    assert managers["stock"].env_kwargs == expected and managers["stock"].eval_env_kwargs == {}, "the rl-zoo3 flaw"
+    assert managers["mended"].eval_env_kwargs == expected
+
+
+GRID = "GridHoming-v0:\n  policy: BlendedPolicy\n  n_timesteps: 10\n"
+BAD_INPUT = [
+    (["--env", "GridHoming-v0"], GRID + "  learning_rat: 0.5\n", "unknown hyperparameter(s) ['learning_rat']"),
+    (["--env", "GridHomng-v0"], GRID, "unknown --env 'GridHomng-v0'; did you mean 'GridHoming-v0'?"),
+    (["--env", "SonarCar-v0"], GRID, "no entry for 'SonarCar-v0'"),
+    (["--env", "GridHoming-v0"], GRID + "  gamma: 3.0\n", "gamma=3.0 is out of range"),
+]
+
+
+@pytest.mark.parametrize(("args", "config", "message"), BAD_INPUT)
+def test_bad_input_is_one_clear_line(tmp_path, args: list[str], config: str, message: str) -> None:
+    (tmp_path / "conf.yml").write_text(config)
+    run = cli("train", "--algo", "selfreflect_ac", *args, "--conf-file", "conf.yml", "-f", "logs", cwd=tmp_path)
+    assert run.returncode == 2
+    errors = [line for line in run.stderr.splitlines() if line.strip()]
+    assert len(errors) == 1 and message in errors[0], run.stderr
+    assert "Traceback" not in run.stderr
+
+
+def test_unknown_command_and_debug_tracebacks(tmp_path) -> None:
+    run = cli("fly", cwd=tmp_path)
+    assert run.returncode == 2 and "unknown command 'fly'" in run.stderr
+    (tmp_path / "conf.yml").write_text("GridHoming-v0:\n  policy: BlendedPolicy\n  n_timesteps: 10\n  gamma: 3.0\n")
+    debug = subprocess.run(
+        [CLI, "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0", "--conf-file", "conf.yml", "-f", "logs"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False,
+        env={**os.environ, "SB3_SELFREFLECT_DEBUG": "1"},
+    )  # fmt: skip
+    assert debug.returncode == 2 and "Traceback" in debug.stderr

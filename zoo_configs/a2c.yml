@@ -1,0 +1,32 @@
+# Stock SB3 A2C, rl-zoo3 format. `sb3-selfreflect train --algo a2c --env SonarCar-v0 --conf-file zoo_configs/a2c.yml`
+# SonarCar-v0: trained on a new random map every episode; walls block the car (no crossing).
+SonarCar-v0:
+  env_kwargs:
+    map: random
+    wall_mode: block
+  n_envs: 8
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  normalize: true
+  n_steps: 16
+  gamma: 0.97
+  gae_lambda: 0.95
+  ent_coef: 0.01
+  vf_coef: 0.5
+  learning_rate: !!float 1e-3
+
+# A2C on the paper's task, the same DeepNRB features and reward as SelfReflectAC.
+VisualHoming-v0:
+  env_kwargs:
+    layout: block
+    goal_radius: 0.4
+    goal_heading_tolerance: 30.0
+    terminate_on_success: false
+  env_wrapper:
+    - sb3_selfreflect.protocol.SimulatedVisualGoalWrapper:
+        features: logs/visual_homing_features.npz
+  n_envs: 1
+  n_timesteps: 15000
+  policy: 'MlpPolicy'
+  n_steps: 5
+  gamma: 0.9

@@ -1,0 +1,16 @@
+# RecurrentPPO (sb3-contrib), rl-zoo3 format: the article's proposed fix for the U trap, a memory.
+SonarCar-v0:
+  env_kwargs:
+    map: random
+    wall_mode: block
+  n_envs: 8
+  n_timesteps: !!float 5e4
+  policy: 'MlpLstmPolicy'
+  normalize: true
+  n_steps: 64
+  batch_size: 128
+  n_epochs: 4
+  gamma: 0.97
+  gae_lambda: 0.95
+  ent_coef: 0.01
+  learning_rate: !!float 3e-4
