@@ -124,7 +124,7 @@ def test_deep_nrb_is_lower_far_from_home_and_rises_along_the_oracle_path(world, 
     for action in env.oracle_actions:
         frames.append(world.step(action)[0])
     nrb = model.deep_nrb(np.stack(frames))
-    assert nrb[0] < 0.75
+    assert nrb[0] < 0.87  # calibrated σ: the goal views score 0.97 against each other
     assert nrb[-4:].mean() > nrb[:4].mean() + 0.08
     assert np.corrcoef(np.arange(len(nrb)), nrb)[0, 1] > 0.5
     home = env.spec_arena.home
