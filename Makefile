@@ -34,4 +34,4 @@ clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
 
 demo: $(STAMP)
-	$(BIN)/python scripts/quickstart.py
+	$(BIN)/python scripts/reproduce_paper.py --seed 0 --out runs/paper --json runs/paper/seed_0.json

@@ -24,6 +24,8 @@ import yaml
 
 USAGE = (
     "usage: sb3-selfreflect {train,enjoy,record-video,optimize} [rl-zoo3 flags...]\n"
+    "       sb3-selfreflect robot {goal-views,explore,fit-features,train} [flags...]   (docs/ROBOT.md)\n"
+    "       sb3-selfreflect twin [--nxt-port 2727] [--camera-port 8000] [--time-scale 1]\n"
     "       sb3-selfreflect <command> --help   for the flags (they are rl-zoo3's)\n"
     "       set SB3_SELFREFLECT_DEBUG=1 to see tracebacks"
 )
@@ -121,6 +123,8 @@ COMMANDS: dict[str, tuple[Callable[[], None], list[str]]] = {
     "enjoy": (_enjoy, []),
     "record-video": (_record_video, []),
 }
+# This project's own commands: the real robot's protocol, and its digital twin.
+OWN_COMMANDS = ("robot", "twin")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -133,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         print(USAGE)
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
+    if command in OWN_COMMANDS:
+        return _own(command, rest)
     if command not in COMMANDS:
         print(f"sb3-selfreflect: unknown command {command!r}\n{USAGE}", file=sys.stderr)
         return 2
@@ -159,6 +165,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     finally:
         sys.argv = saved
+    return 0
+
+
+def _own(command: str, argv: list[str]) -> int:
+    try:
+        if command == "twin":
+            from envs.nxt_twin import main as twin
+
+            twin(argv)
+        else:
+            from sb3_selfreflect.robot import main as robot
+
+            robot(argv)
+    except (ValueError, RuntimeError, TimeoutError, FileNotFoundError, OSError) as error:
+        if os.environ.get("SB3_SELFREFLECT_DEBUG"):
+            traceback.print_exc()
+        print(f"sb3-selfreflect {command}: error: {type(error).__name__}: {error}", file=sys.stderr)
+        return 2
     return 0
 
 

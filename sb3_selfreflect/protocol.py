@@ -217,13 +217,21 @@ def episode_record(info: dict[str, Any], episode: int, phase: str) -> dict[str, 
     )
 
 
+def actor_learning_rate(features: DeepNRBFeatures, actor_step: float = 50.0) -> float:
+    """
+    SelfReflectAC's α_θ for these features: ``actor_step`` / mean ‖F‖², the effective step of
+    ``actor_learning_rate=actor_step`` on one-hot features (``docs/ALGORITHM.md``, "Scales").
+    """
+    return actor_step / features.mean_square_norm
+
+
 def make_model(
-    config: ProtocolConfig, env: gym.Env, mean_square_norm: float, tensorboard_log: str | None
+    config: ProtocolConfig, env: gym.Env, features: DeepNRBFeatures, tensorboard_log: str | None
 ) -> BaseAlgorithm:
-    """The algorithm of ``config`` on ``env``; ``mean_square_norm`` is the features' mean ‖F‖²."""
+    """The algorithm of ``config`` on ``env``, its step sizes suited to ``features``."""
     common = dict(seed=config.seed, tensorboard_log=tensorboard_log, verbose=0)
     if config.algo == "selfreflect_ac":
-        kwargs = {**SELFREFLECT_DEFAULTS, "actor_learning_rate": config.actor_step / mean_square_norm}
+        kwargs = {**SELFREFLECT_DEFAULTS, "actor_learning_rate": actor_learning_rate(features, config.actor_step)}
         return SelfReflectAC("BlendedPolicy", env, **common, **{**kwargs, **config.algo_kwargs})
     algorithm = {"a2c": A2C, "ppo": PPO}[config.algo]
     return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)
@@ -266,7 +274,7 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     world_kwargs = {"terminate_on_success": False, **config.env_kwargs}
     world = gym.make("VisualHoming-v0", max_episode_steps=config.max_episode_steps, **world_kwargs)
     world.reset(seed=config.seed)
-    features, images = fit_features(
+    features, _ = fit_features(
         world.unwrapped,
         config.seed,
         config.n_goal_views,
@@ -277,11 +285,10 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
         config.feature_kwargs,
     )
     features.save(out / "features.npz")
-    mean_square_norm = float((features.features(images) ** 2).sum(axis=1).mean())
     prepared = time.perf_counter()
 
     env = Monitor(VisualGoalWrapper(world, features, config.reward_kwargs))
-    model = make_model(config, env, mean_square_norm, str(out / "tensorboard"))
+    model = make_model(config, env, features, str(out / "tensorboard"))
     recorder = EpisodeRecorder()
     callbacks: list[BaseCallback] = [recorder, StopTrainingOnMaxEpisodes(config.training_episodes)]
     if config.reflection_kwargs is not None:

@@ -50,6 +50,9 @@ class DeepNRBFeatures:
     :param calibration_nrb: the goal views' leave-one-out DeepNRB that calibrates k
     :param epochs: autoencoder training steps
     :param seed: seed of the patch sampling and the autoencoder
+
+    After :meth:`fit`, :attr:`mean_square_norm` is the mean ‖F‖² over the fitting images: the
+    scale step sizes are set by (see ``sb3_selfreflect.protocol.actor_learning_rate``).
     """
 
     def __init__(
@@ -102,6 +105,7 @@ class DeepNRBFeatures:
         self.sigma: np.ndarray | None = None
         self.image_shape: tuple[int, int, int] | None = None
         self.reconstruction_error: tuple[float, float] | None = None
+        self.mean_square_norm: float | None = None
 
     # --- fitting ------------------------------------------------------------------------------
 
@@ -130,14 +134,13 @@ class DeepNRBFeatures:
         self.goal_codes = self.codes(goal_views)
         if cfg["sigma"] is not None:
             self.sigma = np.full(cfg["n_filters"], cfg["sigma"], np.float32)
-            return self
-        distances = self._distances(self.codes(images))  # (N, J, F[, cells])
-        axes = (0, 1) if cfg["granularity"] == "filter" else (0, 1, 3)
-        median = np.maximum(np.median(distances, axis=axes), 1e-6).astype(np.float32)
-        if cfg["sigma_scale"] is not None:
-            self.sigma = cfg["sigma_scale"] * median
         else:
-            self.sigma = self._calibrated_scale(median, cfg["calibration_nrb"]) * median
+            distances = self._distances(self.codes(images))  # (N, J, F[, cells])
+            axes = (0, 1) if cfg["granularity"] == "filter" else (0, 1, 3)
+            median = np.maximum(np.median(distances, axis=axes), 1e-6).astype(np.float32)
+            scale = cfg["sigma_scale"] or self._calibrated_scale(median, cfg["calibration_nrb"])
+            self.sigma = scale * median
+        self.mean_square_norm = float((self.features(images) ** 2).sum(axis=1).mean())
         return self
 
     def _calibrated_scale(self, median: np.ndarray, target: float) -> float:
@@ -254,6 +257,7 @@ class DeepNRBFeatures:
             config=self.config,
             image_shape=self.image_shape,
             reconstruction_error=self.reconstruction_error,
+            mean_square_norm=self.mean_square_norm,
         )
         np.savez(
             path,
@@ -288,4 +292,5 @@ class DeepNRBFeatures:
             setattr(model, key, value)
         model.image_shape = tuple(meta["image_shape"])
         model.reconstruction_error = tuple(meta["reconstruction_error"])
+        model.mean_square_norm = meta["mean_square_norm"]
         return model

@@ -4,6 +4,8 @@ same features and the same 30 training episodes. Reports cool-down success (grou
 against the oracle and steps, with median, IQM and 95 % bootstrap confidence intervals.
 
     python scripts/bench_protocol.py --seeds 10 --workers 2 --out runs/bench_protocol
+
+``--resume`` keeps the runs already under ``--out`` (each run's records are written as it ends).
 """
 
 import argparse
@@ -27,7 +29,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
-    """Run one (variant, seed) in a worker process with one torch thread."""
+    """Run one (variant, seed) in a worker process with one torch thread; its records stay on disk."""
     import torch as th
 
     from sb3_selfreflect.protocol import ProtocolConfig, run_protocol
@@ -35,6 +37,11 @@ def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
     th.set_num_threads(1)
     name, seed, out = job
     result = run_protocol(ProtocolConfig(seed=seed, **VARIANTS[name]), Path(out) / f"{slug(name)}/seed_{seed}", False)
+    return measures(name, seed, result)
+
+
+def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
+    """The figures of one run, from its ``episodes.json`` document."""
     cooldown = [r for r in result["records"] if r["phase"] == "cooldown"]
     train = [r for r in result["records"] if r["phase"] == "train"]
     spl = [r["success"] * r["oracle_steps"] / max(r["oracle_steps"], r["steps"]) for r in cooldown]
@@ -141,11 +148,19 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_protocol"))
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="a subset of the variants")
+    parser.add_argument("--resume", action="store_true", help="keep runs already on disk under --out, run the rest")
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}", flush=True)
-    jobs = [(name, seed, str(args.out)) for name in args.variants for seed in range(args.seeds)]
+    runs, jobs = [], []
+    for name in args.variants:
+        for seed in range(args.seeds):
+            done = args.out / slug(name) / f"seed_{seed}" / "episodes.json"
+            if args.resume and done.exists():
+                runs.append(measures(name, seed, json.loads(done.read_text())))
+            else:
+                jobs.append((name, seed, str(args.out)))
     args.out.mkdir(parents=True, exist_ok=True)
-    runs = []
+    print(f"{len(runs)} runs on disk, {len(jobs)} to run", flush=True)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for run in pool.map(run_one, jobs):
             runs.append(run)

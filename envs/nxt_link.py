@@ -1,0 +1,190 @@
+"""
+The link to a LEGO NXT brick through nxt-python, made safe for a control loop: strict
+one-at-a-time commands, bounded waits, and one exception for every way a link dies.
+"""
+
+import contextlib
+import socket
+import struct
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
+
+import nxt.brick
+import nxt.error
+import nxt.locator
+import nxt.motor
+import nxt.sensor
+from nxt.telegram import Opcode, Telegram
+
+T = TypeVar("T")
+# How a dead link shows itself through nxt-python: socket and struct errors, not nxt errors.
+LINK_FAILURES = (OSError, struct.error, EOFError, nxt.error.ProtocolError, nxt.locator.BrickNotFoundError)
+
+
+class RobotLinkError(RuntimeError):
+    """The link to the NXT brick failed (lost, stalled, or out of step)."""
+
+
+class NXTLink:
+    """
+    A connected brick with two drive motors and an optional touch sensor.
+
+    - :func:`nxt.locator.find` with explicit ``backends`` and ``config=None``: a user's
+      ``.nxt-python.conf`` would otherwise silently pick another brick.
+    - On the socket backend (``nxt-server`` or the twin): ``TCP_NODELAY`` (Nagle's algorithm adds
+      tens of milliseconds a command) and a socket timeout (nxt-python sets none).
+    - Motor commands ask for a reply, so that they go strictly one at a time: the stock
+      ``nxt-server`` hangs when two telegrams arrive in one read.
+    - Any failure is a :class:`RobotLinkError`; after one the byte stream is out of step, so the
+      next call reconnects first.
+
+    :param backends: nxt-python backends, e.g. ``("usb", "bluetooth")`` or ``("socket",)``
+    :param find_kwargs: more arguments of :func:`nxt.locator.find` (``name``, ``host``,
+        ``server_host``, ``server_port``...)
+    :param timeout: seconds a reply may take
+    :param left_port: motor of the left wheel (``"B"``)
+    :param right_port: motor of the right wheel (``"C"``)
+    :param touch_port: input port of the touch sensor (1–4), or None
+    """
+
+    def __init__(
+        self,
+        backends: Sequence[str] = ("usb", "bluetooth"),
+        find_kwargs: dict[str, Any] | None = None,
+        timeout: float = 2.0,
+        left_port: str = "B",
+        right_port: str = "C",
+        touch_port: int | None = 1,
+    ) -> None:
+        self.backends, self.find_kwargs, self.timeout = list(backends), dict(find_kwargs or {}), timeout
+        self.ports = (nxt.motor.Port[left_port], nxt.motor.Port[right_port])
+        self.touch_port = None if touch_port is None else nxt.sensor.Port[f"S{touch_port}"]
+        self.brick: nxt.brick.Brick | None = None
+        self._touch_ready = False
+        self.events: list[str] = []
+
+    # --- connection -----------------------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Find and connect to the brick (closing any previous connection)."""
+        self.close()
+        try:
+            brick = nxt.locator.find(backends=self.backends, config=None, **self.find_kwargs)
+        except LINK_FAILURES as error:
+            raise RobotLinkError(f"cannot reach the NXT brick ({type(error).__name__}: {error})") from error
+        raw = getattr(brick._sock, "_sock", None)
+        if isinstance(raw, socket.socket):
+            raw.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            raw.settimeout(self.timeout)
+        self.brick = brick
+        self._touch_ready = False
+        self.events.append("connected")
+
+    def abort(self) -> None:
+        """
+        Cut the connection from another thread (the watchdog): a call blocked on it then fails.
+        Socket links only; a USB or Bluetooth call stays bounded by the backend's own timeout.
+        """
+        raw = getattr(getattr(self.brick, "_sock", None), "_sock", None)
+        if isinstance(raw, socket.socket):
+            with contextlib.suppress(OSError):
+                raw.shutdown(socket.SHUT_RDWR)
+
+    def close(self) -> None:
+        """Close the connection (no exception)."""
+        brick, self.brick = self.brick, None
+        if brick is None:
+            return
+        try:
+            brick.close()
+        except LINK_FAILURES:
+            # A dead link cannot say goodbye: drop its socket, or Brick.__del__ tries again.
+            raw = getattr(brick._sock, "_sock", None)
+            if isinstance(raw, socket.socket):
+                raw.close()
+            brick._sock = None
+
+    def call(self, what: str, fn: Callable[[nxt.brick.Brick], T]) -> T:
+        """
+        Run ``fn(brick)``, connecting first if needed; translate every link failure.
+
+        :param what: what is being done, for the error message
+        """
+        if self.brick is None:
+            self.connect()
+        try:
+            return fn(self.brick)
+        except LINK_FAILURES as error:
+            self.events.append(f"failed: {what}: {type(error).__name__}")
+            self.close()  # out of step: reconnect before the next command
+            raise RobotLinkError(f"NXT link failed while {what} ({type(error).__name__}: {error})") from error
+
+    # --- commands -------------------------------------------------------------------------------
+
+    def set_powers(self, left: int, right: int, tacho_limit: int = 0) -> None:
+        """
+        Run the wheels at these powers (-100 to 100), for ``tacho_limit`` degrees (0: until told).
+
+        Each command asks for a reply (see the class docstring).
+        """
+        for port, power in zip(self.ports, (left, right)):
+            self.call(
+                f"setting motor {port.name}", lambda brick, p=port, w=power: self._out_state(brick, p, w, tacho_limit)
+            )
+
+    @staticmethod
+    def _out_state(brick: nxt.brick.Brick, port: nxt.motor.Port, power: int, tacho_limit: int) -> None:
+        mode = nxt.motor.Mode.ON | nxt.motor.Mode.BRAKE | nxt.motor.Mode.REGULATED
+        tgram = Telegram(Opcode.DIRECT_SET_OUT_STATE, reply_req=True)
+        tgram.add_u8(port.value)
+        tgram.add_s8(int(power))
+        tgram.add_u8(mode.value)
+        tgram.add_u8(nxt.motor.RegulationMode.SPEED.value)
+        tgram.add_s8(0)
+        tgram.add_u8((nxt.motor.RunState.RUNNING if power else nxt.motor.RunState.IDLE).value)
+        tgram.add_u32(int(tacho_limit))
+        brick._cmd(tgram)
+
+    def stop(self) -> None:
+        """Brake both wheels (reconnecting once if the link is gone)."""
+        try:
+            self.set_powers(0, 0)
+        except RobotLinkError:
+            self.set_powers(0, 0)  # on a fresh connection
+        self.events.append("motors stopped")
+
+    def tacho(self) -> tuple[int, int]:
+        """:return: the two wheels' tachometer counts, degrees"""
+        counts = []
+        for port in self.ports:
+            state = self.call(f"reading motor {port.name}", lambda brick, p=port: brick.get_output_state(p))
+            counts.append(int(state[7]))
+        return counts[0], counts[1]
+
+    def touch_pressed(self) -> bool:
+        """:return: whether the touch sensor is pressed (False without one)"""
+        if self.touch_port is None:
+            return False
+        port = self.touch_port
+
+        def read(brick: nxt.brick.Brick) -> bool:
+            if not self._touch_ready:
+                mode = Telegram(Opcode.DIRECT_SET_IN_MODE, reply_req=True)  # a reply: one at a time
+                for value in (port.value, nxt.sensor.Type.SWITCH.value, nxt.sensor.Mode.BOOL.value):
+                    mode.add_u8(value)
+                brick._cmd(mode)
+                self._touch_ready = True
+            return bool(brick.get_input_values(port)[7])
+
+        return self.call("reading the touch sensor", read)
+
+    def battery_mv(self) -> int:
+        """:return: battery voltage, millivolts"""
+        return self.call("reading the battery", lambda brick: brick.get_battery_level())
+
+    def beep(self, frequency: int = 880, milliseconds: int = 200) -> None:
+        """Play a tone (asks the person to put the robot back); with a reply, like every command here."""
+        tone = Telegram(Opcode.DIRECT_PLAY_TONE, reply_req=True)
+        tone.add_u16(frequency)
+        tone.add_u16(milliseconds)
+        self.call("beeping", lambda brick: brick._cmd(tone))

@@ -1,0 +1,54 @@
+"""Model checkpoints that a crash cannot leave half-written."""
+
+import os
+from pathlib import Path
+
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+
+def save_atomically(model: BaseAlgorithm, path: str | Path) -> Path:
+    """
+    Save to a temporary file beside ``path``, then rename it over ``path``: the file on disk is
+    always a complete model, the old or the new one.
+
+    :return: the path written
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    model.save(temporary)
+    saved = temporary if temporary.exists() else temporary.with_suffix(temporary.suffix + ".zip")
+    with open(saved, "rb") as file:
+        os.fsync(file.fileno())
+    os.replace(saved, path)
+    return path
+
+
+class AtomicCheckpointCallback(BaseCallback):
+    """
+    Save the model atomically (:func:`save_atomically`) to one file at the end of every
+    ``every`` episodes and at the end of training.
+
+    :param path: the checkpoint file (``.zip``)
+    :param every: episodes between two saves
+    :param verbose: 1 prints each save
+    """
+
+    def __init__(self, path: str | Path, every: int = 1, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.path, self.every, self.episodes = Path(path), every, 0
+
+    def _on_step(self) -> bool:
+        self.episodes += int(self.locals["dones"].sum())
+        if self.locals["dones"].any() and self.episodes % self.every == 0:
+            self._save()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._save()
+
+    def _save(self) -> None:
+        save_atomically(self.model, self.path)
+        if self.verbose:
+            print(f"checkpoint: {self.path} ({self.model.num_timesteps} steps)")

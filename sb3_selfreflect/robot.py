@@ -1,0 +1,167 @@
+"""
+The paper's protocol on the real robot (or its twin): goal views, an exploratory run, the
+feature model, then training. Each stage saves a file the next one loads.
+
+    sb3-selfreflect twin --nxt-port 2727 --camera-port 8000
+    sb3-selfreflect robot goal-views --out goal_views.npz  ...
+    sb3-selfreflect robot explore --steps 300 --out exploration.npz ...
+    sb3-selfreflect robot fit-features --goal-views goal_views.npz --exploration exploration.npz --out features.npz
+    sb3-selfreflect robot train --features features.npz --episodes 30 --out runs/robot ...
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+
+from envs.nxt_link import NXTLink
+from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
+from sb3_selfreflect.checkpoints import AtomicCheckpointCallback
+from sb3_selfreflect.protocol import SELFREFLECT_DEFAULTS, actor_learning_rate
+from sb3_selfreflect.reflection import SelfReflectionCallback
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC
+from sb3_selfreflect.visual_features import DeepNRBFeatures
+from sb3_selfreflect.visual_goal import VisualGoal
+
+# A small turn in place, for the goal views (~10° on an NXT base).
+GOAL_VIEW_TURN = ActionSpec(-40, 40, 0.05)
+
+
+def record_goal_views(env: NXTRobotVecEnv, n: int = 5, turn: ActionSpec = GOAL_VIEW_TURN) -> np.ndarray:
+    """
+    Goal identification: the robot stands at home facing it; it turns right (n − 1)/2 small
+    steps, then takes a view after each small step left.
+
+    :return: (n, H, W, 3) uint8
+    """
+    right = ActionSpec(turn.right, turn.left, turn.seconds, turn.degrees)
+    for _ in range((n - 1) // 2):
+        env.act_spec(right)
+    views = [env.frame()]
+    for _ in range(n - 1):
+        views.append(env.act_spec(turn))
+    env.link.stop()
+    return np.stack(views)
+
+
+def record_exploration(env: NXTRobotVecEnv, steps: int, seed: int = 0) -> np.ndarray:
+    """
+    The exploratory run: random actions, forward more often than turns.
+
+    :return: (steps + 1, H, W, 3) uint8
+    """
+    rng = np.random.default_rng(seed)
+    images = [env.frame()]
+    for _ in range(steps):
+        images.append(env.act(0 if rng.random() < 0.6 else int(rng.integers(1, 3))))
+    env.link.stop()
+    return np.stack(images)
+
+
+def train_on_robot(env: NXTRobotVecEnv, episodes: int, out: Path, seed: int = 0, **hyperparameters) -> SelfReflectAC:
+    """
+    SelfReflectAC with self-reflection on the robot, the model saved atomically after every
+    episode to ``out/model.zip`` (a crash keeps the last complete one).
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    model = SelfReflectAC(
+        "BlendedPolicy",
+        env,
+        seed=seed,
+        tensorboard_log=str(out / "tensorboard"),
+        **{**SELFREFLECT_DEFAULTS, **hyperparameters},
+    )
+    callbacks = [
+        SelfReflectionCallback(),
+        StopTrainingOnMaxEpisodes(episodes),
+        AtomicCheckpointCallback(out / "model.zip"),
+    ]
+    model.learn(episodes * env.max_episode_steps, callback=callbacks, log_interval=1)
+    history = [
+        dict(episode=e.index + 1, steps=e.length, success=e.success, decision=e.decision) for e in model.episode_history
+    ]
+    (out / "episodes.json").write_text(json.dumps(history, indent=2))
+    return model
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="sb3-selfreflect robot", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    stages = parser.add_subparsers(dest="stage", required=True)
+    for name in ("goal-views", "explore", "train"):
+        stage = stages.add_parser(name)
+        stage.add_argument("--camera-url", required=True, help="e.g. http://raspberrypi.local:8000/stream.mjpg")
+        stage.add_argument("--backend", action="append", help="nxt-python backend: usb, bluetooth, socket (repeatable)")
+        stage.add_argument("--server-host", default=None, help="nxt-server host (socket backend)")
+        stage.add_argument("--server-port", type=int, default=None, help="nxt-server port (socket backend)")
+        stage.add_argument("--name", default=None, help="brick name to pick")
+        stage.add_argument("--time-scale", type=float, default=1.0, help="robot seconds per second (a fast twin: > 1)")
+        stage.add_argument("--reset-wait", choices=("touch", "enter", "none"), default="touch")
+        stage.add_argument("--seed", type=int, default=0)
+    stages.choices["goal-views"].add_argument("--n", type=int, default=5, help="number of views")
+    stages.choices["goal-views"].add_argument("--out", type=Path, required=True)
+    stages.choices["explore"].add_argument("--steps", type=int, default=300)
+    stages.choices["explore"].add_argument("--out", type=Path, required=True)
+    train = stages.choices["train"]
+    train.add_argument("--features", type=Path, required=True)
+    train.add_argument("--episodes", type=int, default=30)
+    train.add_argument("--max-episode-steps", type=int, default=500)
+    train.add_argument("--out", type=Path, required=True, help="folder: model.zip, episodes.json, log/, tensorboard/")
+    fit = stages.add_parser("fit-features")
+    fit.add_argument("--goal-views", type=Path, required=True)
+    fit.add_argument("--exploration", type=Path, required=True)
+    fit.add_argument("--out", type=Path, required=True)
+    fit.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def _env(args: argparse.Namespace, **kwargs) -> NXTRobotVecEnv:
+    find = {
+        key: value
+        for key, value in (("server_host", args.server_host), ("server_port", args.server_port), ("name", args.name))
+        if value is not None
+    }
+    backends = args.backend or (["socket"] if "server_port" in find else ["usb", "bluetooth"])
+    link = NXTLink(backends, find)
+    return NXTRobotVecEnv(args.camera_url, link, time_scale=args.time_scale, reset_wait=args.reset_wait, **kwargs)
+
+
+def main(argv: list[str]) -> None:
+    """Run one stage of the robot protocol."""
+    args = _parser().parse_args(argv)
+    if args.stage == "fit-features":
+        goal = np.load(args.goal_views)["images"]
+        images = np.load(args.exploration)["images"]
+        path = DeepNRBFeatures(seed=args.seed).fit(images, goal).save(args.out)
+        print(f"feature model: {path}")
+        return
+    if args.stage == "train":
+        features = DeepNRBFeatures.load(args.features)
+        env = _env(
+            args, goal=VisualGoal(features), max_episode_steps=args.max_episode_steps, log_dir=str(args.out / "log")
+        )
+        try:
+            train_on_robot(
+                env, args.episodes, args.out, seed=args.seed, actor_learning_rate=actor_learning_rate(features)
+            )
+        finally:
+            env.close()
+        print(
+            f"model: {args.out / 'model.zip'}; records: {args.out / 'episodes.json'}; transitions: {args.out / 'log'}"
+        )
+        return
+    env = _env(args)
+    try:
+        images = (
+            record_goal_views(env, args.n)
+            if args.stage == "goal-views"
+            else record_exploration(env, args.steps, args.seed)
+        )
+    finally:
+        env.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(args.out, images=images)
+    print(f"{len(images)} images: {args.out}")

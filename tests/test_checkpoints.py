@@ -1,0 +1,36 @@
+"""Atomic checkpoints: the file on disk is always a complete model."""
+
+import gymnasium as gym
+import pytest
+
+import envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect import SelfReflectAC
+from sb3_selfreflect.checkpoints import AtomicCheckpointCallback, save_atomically
+
+
+def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatch) -> None:
+    model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0", step_reward=0.07), seed=0)
+    path = save_atomically(model, tmp_path / "model.zip")
+    before = path.read_bytes()
+    model.learn(200)
+
+    def crash(target, *args, **kwargs) -> None:
+        with open(target, "wb") as file:
+            file.write(b"half a zip")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(model, "save", crash)
+    with pytest.raises(KeyboardInterrupt):
+        save_atomically(model, path)
+    assert path.read_bytes() == before
+    assert SelfReflectAC.load(path).num_timesteps == 0
+
+
+def test_callback_saves_after_every_episode(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0", step_reward=0.07), seed=0)
+    callback = AtomicCheckpointCallback(tmp_path / "ckpt.zip", every=1)
+    model.learn(300, callback=callback)
+    assert callback.episodes == len(model.episode_history) >= 2
+    loaded = SelfReflectAC.load(tmp_path / "ckpt.zip")
+    assert loaded.num_timesteps == model.num_timesteps and loaded.episode_history == model.episode_history
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.zip"]

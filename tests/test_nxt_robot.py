@@ -1,0 +1,294 @@
+"""NXTRobotVecEnv against the digital twin on loopback: nxt-python's client, cv2.VideoCapture, faults."""
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import cv2
+import gymnasium as gym
+import numpy as np
+import nxt.locator
+import nxt.motor
+import nxt.sensor
+import nxt.sensor.generic
+import pytest
+from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+
+import envs  # noqa: F401  (registers the ids)
+from envs.frame_grabber import CameraError
+from envs.nxt_link import NXTLink, RobotLinkError
+from envs.nxt_robot import NXTRobotVecEnv
+from envs.nxt_twin import DigitalTwin
+from envs.transition_log import read_log
+from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.protocol import fit_features
+from sb3_selfreflect.visual_goal import VisualGoal
+
+SCALE = 4.0  # the twin runs four times faster than real time
+
+
+@pytest.fixture
+def twin():
+    running = DigitalTwin(nxt_port=0, camera_port=0, time_scale=SCALE).start()
+    yield running
+    running.stop()
+
+
+def link_to(twin: DigitalTwin, timeout: float = 1.0) -> NXTLink:
+    return NXTLink(("socket",), dict(server_host="127.0.0.1", server_port=twin.nxt_port), timeout=timeout)
+
+
+def robot(twin: DigitalTwin, tmp_path, **kwargs) -> NXTRobotVecEnv:
+    defaults = dict(time_scale=SCALE, max_episode_steps=6, reset_timeout=10, log_dir=str(tmp_path / "log"))
+    return NXTRobotVecEnv(twin.camera_url, link_to(twin), **{**defaults, **kwargs})
+
+
+def motors_stopped(twin: DigitalTwin) -> bool:
+    last = {c["port"]: c["power"] for c in twin.brick.commands}
+    return twin.brick.last_powers == (0, 0) and last.get(1) == 0 and last.get(2) == 0
+
+
+def transitions(tmp_path) -> list[dict]:
+    return [r for r in read_log(tmp_path / "log") if r["kind"] == "transition"]
+
+
+def test_nxt_python_client_drives_the_twin(twin) -> None:
+    brick = nxt.locator.find(backends=["socket"], config=None, server_host="127.0.0.1", server_port=twin.nxt_port)
+    assert brick.get_battery_level() == 7900 and brick.get_device_info()[0] == "TWIN"
+    left, right = brick.get_motor(nxt.motor.Port.B), brick.get_motor(nxt.motor.Port.C)
+    start = twin.world.robot.pose.copy()
+    left.run(80)
+    right.run(80)
+    time.sleep(0.3)
+    left.brake()
+    right.brake()
+    assert left.get_tacho().tacho_count > 100 and right.get_tacho().tacho_count > 100
+    assert np.hypot(*(twin.world.robot.pose[:2] - start[:2])) > 0.05, "the wheels moved the robot"
+    touch = brick.get_sensor(nxt.sensor.Port.S1, nxt.sensor.generic.Touch)
+    assert touch.is_pressed() is False
+    ultrasonic = brick.get_sensor(nxt.sensor.Port.S4, nxt.sensor.generic.Ultrasonic)
+    assert 10 < ultrasonic.get_distance() < 255
+    capture = cv2.VideoCapture(twin.camera_url, cv2.CAP_FFMPEG)
+    ok, frame = capture.read()
+    capture.release()
+    brick.close()
+    assert ok and frame.shape == (120, 160, 3)
+
+
+def test_link_commands_ask_for_replies_and_tachos_come_back(twin) -> None:
+    link = link_to(twin)
+    link.set_powers(50, -50)
+    time.sleep(0.2)
+    link.stop()
+    left, right = link.tacho()
+    assert right < -20 < 20 < left, "a spin: the wheels turn opposite ways"
+    assert motors_stopped(twin)
+    raw = link.brick._sock._sock
+    assert raw.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) and raw.gettimeout() == 1.0
+    link.close()
+
+
+def test_an_episode_runs_and_every_transition_is_logged(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    observation = env.reset()
+    assert observation.shape == (1, 120, 160, 3) and observation.dtype == np.uint8
+    ends = []
+    for step in range(8):
+        observation, _, done, info = env.step(np.array([step % 3]))
+        ends.append(bool(done[0]))
+        assert 0 <= info[0]["frame_age"] < 1.0 and info[0]["battery_mv"] == 7900
+    assert ends == [False] * 5 + [True, False, False]
+    assert env.episode == 2 and motors_stopped(twin)
+    env.close()
+    log = read_log(tmp_path / "log")
+    first = [("reset", 1, 0), *[("transition", 1, s) for s in range(1, 7)]]
+    assert [(r["kind"], r["episode"], r["step"]) for r in log] == [
+        *first,
+        ("reset", 2, 0),
+        ("transition", 2, 1),
+        ("transition", 2, 2),
+    ]
+    assert all((tmp_path / "log" / r["image"]).exists() for r in log)
+    assert [r["action"] for r in log if r["kind"] == "transition"] == [s % 3 for s in range(8)]
+
+
+def test_bad_actions_are_rejected(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    for action in (np.nan, np.inf, 3, -1, 1.5):
+        with pytest.raises(ValueError, match=r"is not one of 0\.\.2"):
+            env.step_async(np.array([action]))
+    env.close()
+
+
+def test_selfreflect_ac_trains_through_the_robot(twin, tmp_path) -> None:
+    world = gym.make("VisualHoming-v0", terminate_on_success=False).unwrapped  # the twin's arena, its own client
+    features, _ = fit_features(world, seed=0, exploration_images=120, feature_kwargs=dict(epochs=300))
+    world.close()
+    env = robot(twin, tmp_path, goal=VisualGoal(features), max_episode_steps=5)
+    model = SelfReflectAC("BlendedPolicy", env, seed=0, actor_learning_rate=0.05)
+    model.learn(500, callback=[SelfReflectionCallback(), StopTrainingOnMaxEpisodes(3)])
+    assert len(model.episode_history) == 3
+    logged = transitions(tmp_path)
+    assert len(logged) == model.num_timesteps == sum(e.length for e in model.episode_history)
+    assert all("deep_nrb" in r and "reward" in r for r in logged)
+    assert motors_stopped(twin)
+    env.close()
+
+
+def test_dropped_link_truncates_the_step_and_stops_the_motors(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    env.step(np.array([0]))
+    twin.drop_link()
+    _, _, done, info = env.step(np.array([0]))
+    assert done[0] and info[0]["TimeLimit.truncated"] and "NXT link failed" in info[0]["link_failure"]
+    assert twin.connections >= 2 and motors_stopped(twin)
+    env.step(np.array([1]))  # the next episode goes on, on the new connection
+    env.close()
+    assert [r["step"] for r in transitions(tmp_path)] == [1, 2, 1]
+
+
+def test_stalled_replies_time_out_reconnect_and_stop(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    twin.stall_seconds, twin.stalled_replies = 2.0, 1
+    started = time.monotonic()
+    _, _, done, info = env.step(np.array([0]))
+    assert done[0] and "TimeoutError" in info[0]["link_failure"] and time.monotonic() - started < 6
+    assert motors_stopped(twin)
+    env.close()
+    assert len(transitions(tmp_path)) == 1
+
+
+def test_garbage_replies_are_a_link_failure(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    twin.garbage_replies = 1
+    _, _, done, info = env.step(np.array([2]))
+    assert done[0] and "ProtocolError" in info[0]["link_failure"]
+    assert motors_stopped(twin)
+    env.close()
+
+
+def test_frozen_camera_is_a_clear_error_and_stops_the_motors(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path, frame_timeout=1.0)
+    env.reset()
+    env.step(np.array([0]))
+    twin.freeze_camera()
+    with pytest.raises(CameraError, match="no fresh frame"):
+        env.step(np.array([0]))
+    assert motors_stopped(twin)
+    log = read_log(tmp_path / "log")
+    assert [r["kind"] for r in log] == ["reset", "transition", "event"] and "CameraError" in log[-1]["error"]
+    twin.freeze_camera(False)
+    env.close()
+
+
+def test_camera_server_restart_is_survived(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path, frame_timeout=4.0)
+    env.reset()
+    env.step(np.array([0]))
+    twin.kill_camera()
+    threading.Timer(0.5, twin.start_camera).start()
+    _, _, done, _ = env.step(np.array([1]))
+    assert not done[0] and env.grabber.reconnects >= 1
+    env.step(np.array([0]))
+    assert motors_stopped(twin)
+    env.close()
+    assert [r["step"] for r in transitions(tmp_path)] == [1, 2, 3]
+
+
+def test_ctrl_c_mid_episode_stops_the_motors_and_keeps_the_log(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    env.step(np.array([0]))
+    env.step(np.array([0]))
+    threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT)).start()
+    with pytest.raises(KeyboardInterrupt):
+        for _ in range(50):
+            env.step(np.array([0]))
+    assert motors_stopped(twin)
+    log = read_log(tmp_path / "log")
+    assert log[-1]["kind"] == "event" and "KeyboardInterrupt" in log[-1]["error"]
+    assert [r["step"] for r in log if r["kind"] == "transition"] == list(range(1, len(transitions(tmp_path)) + 1))
+    env.close()
+
+
+def test_watchdog_aborts_a_stalled_step(twin, tmp_path) -> None:
+    link = link_to(twin, timeout=30.0)  # the socket would wait 30 s: the watchdog must act first
+    env = NXTRobotVecEnv(twin.camera_url, link, time_scale=SCALE, watchdog_seconds=1.0, reset_timeout=10)
+    env.reset()
+    twin.stall_seconds, twin.stalled_replies = 3.0, 1
+    started = time.monotonic()
+    _, _, done, info = env.step(np.array([0]))
+    assert done[0] and time.monotonic() - started < 10
+    assert any("watchdog" in event for event in info[0]["link_events"]) or "link_failure" in info[0]
+    assert motors_stopped(twin)
+    env.close()
+
+
+def test_dead_brick_is_one_clear_exception() -> None:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    link = NXTLink(("socket",), dict(server_host="127.0.0.1", server_port=port))
+    with pytest.raises(RobotLinkError, match="cannot reach the NXT brick"):
+        link.connect()
+
+
+def test_twin_runs_from_the_command_line() -> None:
+    ports = []
+    for _ in range(2):
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            ports.append(probe.getsockname()[1])
+    process = subprocess.Popen(
+        [sys.executable, "-m", "envs.nxt_twin", "--nxt-port", str(ports[0]), "--camera-port", str(ports[1])],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = process.stdout.readline()
+        assert f"127.0.0.1:{ports[0]}" in line and f"http://127.0.0.1:{ports[1]}/stream.mjpg" in line
+        brick = nxt.locator.find(backends=["socket"], config=None, server_host="127.0.0.1", server_port=ports[0])
+        assert brick.get_battery_level() == 7900
+        brick.close()
+    finally:
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=20) == 0
+
+
+def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
+    common = ["--camera-url", twin.camera_url, "--server-port", str(twin.nxt_port), "--time-scale", str(SCALE)]
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        command = [sys.executable, "-m", "sb3_selfreflect", "robot", *args]
+        return subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
+
+    views = run("goal-views", *common, "--n", "3", "--out", "goal_views.npz")
+    assert views.returncode == 0, views.stderr[-1500:]
+    explore = run("explore", *common, "--steps", "30", "--out", "exploration.npz")
+    assert explore.returncode == 0, explore.stderr[-1500:]
+    assert np.load(tmp_path / "goal_views.npz")["images"].shape == (3, 120, 160, 3)
+    assert np.load(tmp_path / "exploration.npz")["images"].shape == (31, 120, 160, 3)
+    fit = run(
+        "fit-features", "--goal-views", "goal_views.npz", "--exploration", "exploration.npz", "--out", "features.npz"
+    )
+    assert fit.returncode == 0, fit.stderr[-1500:]
+    train = run(
+        "train", *common, "--features", "features.npz", "--episodes", "2", "--max-episode-steps", "4", "--out", "run"
+    )
+    assert train.returncode == 0, train.stderr[-1500:]
+    assert (tmp_path / "run/model.zip").exists() and not list((tmp_path / "run").glob(".*tmp*"))
+    loaded = SelfReflectAC.load(tmp_path / "run/model.zip")
+    assert len(loaded.episode_history) == 2
+    assert len(transitions(tmp_path / "run")) == loaded.num_timesteps
+    assert motors_stopped(twin)
+    broken = run("train", *common, "--features", "missing.npz", "--episodes", "1", "--out", "run2")
+    assert broken.returncode == 2 and "missing.npz" in broken.stderr and "Traceback" not in broken.stderr
