@@ -152,8 +152,10 @@ def pictures(runs: list[dict[str, Any]], out: Path, env_kwargs: dict[str, Any]) 
     env = gym.make("SonarCar-v0", **{**env_kwargs, "map_seed": best["maps"][0]}, render_mode="rgb_array")
     env.reset(seed=0)
     canvas = env.unwrapped
-    canvas._trail = best["paths"][0]
-    canvas.x, canvas.y = best["paths"][0][-1]
+    path = np.array(best["paths"][0])
+    canvas._trail, canvas._sonar_hits = [tuple(p) for p in path], []
+    canvas.x, canvas.y = path[-1]
+    canvas.heading = float(np.arctan2(*(path[-1] - path[-2])[::-1]))
     import cv2
 
     cv2.imwrite(str(out / "sonar_car_trajectory.png"), cv2.cvtColor(env.render(), cv2.COLOR_RGB2BGR))

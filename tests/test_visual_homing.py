@@ -62,9 +62,11 @@ def test_same_seed_same_actions_bit_identical() -> None:
     assert other.reset(seed=43)[1]["pose"] != runs[0][1][0][:3]
 
 
-@pytest.mark.parametrize("layout", ["barrier", "open", "zigzag"])
-def test_oracle_path_reaches_home_in_oracle_steps(layout: str) -> None:
-    world = gym.make("VisualHoming-v0", layout=layout, **NOISE_FREE)
+@pytest.mark.parametrize(
+    ("layout", "tolerance"), [("barrier", None), ("block", 30.0), ("open", None), ("zigzag", None)]
+)
+def test_oracle_path_reaches_home_in_oracle_steps(layout: str, tolerance: float | None) -> None:
+    world = gym.make("VisualHoming-v0", layout=layout, goal_heading_tolerance=tolerance, **NOISE_FREE)
     for seed in range(3):
         _, info = world.reset(seed=seed)
         actions = world.unwrapped.oracle_actions
@@ -74,7 +76,33 @@ def test_oracle_path_reaches_home_in_oracle_steps(layout: str) -> None:
             assert not info["collided"]
             assert terminated == (i == len(actions) - 1), "the oracle path is the shortest: home only at its end"
         assert info["is_success"]
+        if tolerance is not None:
+            error = (info["pose"][2] - world.unwrapped.spec_arena.home[2] + np.pi) % (2 * np.pi) - np.pi
+            assert abs(np.rad2deg(error)) <= tolerance
     world.close()
+
+
+def test_heading_tolerance_makes_facing_home_part_of_success() -> None:
+    world = gym.make("VisualHoming-v0", goal_heading_tolerance=30.0, **NOISE_FREE)
+    home = world.unwrapped.spec_arena.home
+    assert world.reset(options={"pose": (home[0], home[1], home[2] + np.deg2rad(20))})[1]["is_success"]
+    assert not world.reset(options={"pose": (home[0], home[1], home[2] + np.deg2rad(60))})[1]["is_success"]
+    plain = gym.make("VisualHoming-v0", **NOISE_FREE)
+    assert plain.reset(options={"pose": (home[0], home[1], home[2] + np.deg2rad(60))})[1]["is_success"]
+    with pytest.raises(ValueError, match="goal_heading_tolerance=0"):
+        gym.make("VisualHoming-v0", goal_heading_tolerance=0)
+
+
+def test_goal_views_at_several_distances_and_a_low_barrier() -> None:
+    world = gym.make("VisualHoming-v0")
+    views = world.unwrapped.goal_views(3, 40.0, distances=(-0.1, 0.0, 0.15))
+    assert views.shape == (9, 120, 160, 3)
+    assert np.abs(views[1].astype(int) - views[7].astype(int)).mean() > 5, "farther views differ"
+    low = gym.make("VisualHoming-v0", barrier_height=0.08)
+    low.reset(seed=0)
+    world.reset(seed=0)
+    # Behind a barrier below the camera, the robot sees over it: more of the far wall.
+    assert np.abs(low.unwrapped.camera().astype(int) - world.unwrapped.camera().astype(int)).mean() > 5
 
 
 def test_barrier_forces_a_detour() -> None:

@@ -8,10 +8,10 @@ SonarCar-v0:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
   normalize: true
-  n_steps: 16
+  n_steps: 8
   gamma: 0.97
   gae_lambda: 0.95
-  ent_coef: 0.01
+  ent_coef: 0.0
   vf_coef: 0.5
   learning_rate: !!float 1e-3
 
