@@ -1,7 +1,6 @@
 """The sb3-selfreflect command line (rl-zoo3 underneath), run for real as subprocesses."""
 
 import os
-import shutil
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +14,9 @@ from tensorboard.backend.event_processing.event_file_loader import EventFileLoad
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "zoo_configs"
-CLI = shutil.which("sb3-selfreflect") or "sb3-selfreflect"
+# The console script pip installed beside this interpreter: `make test` runs the venv's python
+# without activating the venv, so the script need not be on PATH.
+CLI = str(Path(sys.executable).with_name("sb3-selfreflect"))
 
 
 def cli(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
