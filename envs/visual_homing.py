@@ -67,7 +67,8 @@ class VisualHomingEnv(gym.Env):
     ## Arguments
     ``gym.make("VisualHoming-v0", layout="zigzag", texture="plain", ...)``:
 
-    :param layout: ``"barrier"`` (default), ``"open"`` or ``"zigzag"`` (two barriers)
+    :param layout: ``"barrier"`` (default: a long barrier, passable at one end), ``"block"`` (a short
+        barrier right between start and home), ``"open"`` (no barrier) or ``"zigzag"`` (two barriers)
     :param arena_size: side of the square arena, metres (≥ 1.6)
     :param barrier_gap: width of the passage at the end of a barrier, metres
     :param barrier_height: metres; below the camera's 0.11 m the robot sees over it

@@ -11,6 +11,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import yaml
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
@@ -29,7 +30,9 @@ ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 STAGE_NAMES = ("stage 1: episodes 1-9", "stage 2: episodes 10-30", "stage 3: cool-down 31-35")
 
 # The world of the experiment: "home" means near home *and* facing the poster, as the goal views do.
-PROTOCOL_WORLD: dict[str, Any] = dict(layout="block", goal_radius=0.4, goal_heading_tolerance=30.0)
+# No barrier and 0.12 m steps (about the paper's 13 steps home): behind a barrier nothing learns
+# in 30 episodes (docs/PROTOCOL.md).
+PROTOCOL_WORLD: dict[str, Any] = dict(layout="open", forward_step=0.12, goal_radius=0.4, goal_heading_tolerance=30.0)
 SELFREFLECT_DEFAULTS: dict[str, Any] = dict(
     learning_rate=0.5,
     gamma=0.9,
@@ -40,6 +43,22 @@ SELFREFLECT_DEFAULTS: dict[str, Any] = dict(
     exploration_fraction=0.5,
     success_key=None,
 )
+
+
+def protocol_world(overrides: list[str] | None = None) -> dict[str, Any]:
+    """
+    The protocol's world with ``KEY=VALUE`` overrides from a command line, values read as YAML.
+
+    :param overrides: e.g. ``["layout=block", "forward_step=0.25"]``
+    :return: keyword arguments of ``VisualHoming-v0``
+    """
+    world = dict(PROTOCOL_WORLD)
+    for item in overrides or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"world override {item!r} is not KEY=VALUE (e.g. layout=block)")
+        world[key] = yaml.safe_load(value)
+    return world
 
 
 @dataclass

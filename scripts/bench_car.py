@@ -77,6 +77,26 @@ def evaluate(model, venv, env_kwargs: dict[str, Any], map_seeds: list[int]) -> t
     return float(np.mean(successes)), paths
 
 
+def reference_success(policy: str, env_kwargs: dict[str, Any], map_seeds: list[int], seed: int) -> float:
+    """Success of a policy that learns nothing, one episode per map: what A2C must beat."""
+    rng = np.random.default_rng(seed)
+    successes = []
+    for map_seed in map_seeds:
+        env = gym.make("SonarCar-v0", **{**env_kwargs, "map_seed": map_seed})
+        obs, info = env.reset(seed=0)
+        done = False
+        while not done:
+            if policy == "random":
+                action = int(rng.integers(3))
+            else:  # steer toward the target, blind to walls: turn while it lies more than 10 degrees off
+                off = float(obs[3]) * 180.0
+                action = 1 if off > 10.0 else 2 if off < -10.0 else 0
+            obs, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        successes.append(bool(info["is_success"]))
+    return float(np.mean(successes))
+
+
 def train_and_evaluate(job: tuple[str, str, int, dict[str, Any], list[int], int]) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -194,12 +214,16 @@ def main() -> None:
         f"(3) A2C, {steps} steps, success on 20 held-out random maps over {len(success)} seeds: median "
         f"{statistics.median(success):.2f}, min {min(success):.2f}, max {max(success):.2f}; per seed {success}"
     )
+    random_walk = [reference_success("random", entry["env_kwargs"], HELD_OUT, seed) for seed in range(3)]
+    steer = reference_success("steer", entry["env_kwargs"], HELD_OUT, 0)
+    print(f"    references on the same maps: random actions {random_walk} (3 seeds), steer to target {steer:.2f}")
     for algo in ("a2c", "ppo_lstm"):
         trap = [r["success"] for r in runs if r["maps"] == [0] and r["algo"] == algo]
         print(f"(4) u_trap, {args.u_trap_steps} steps, {algo}: success {trap} (3 training seeds)")
     pictures(held_out, args.out, entry["env_kwargs"])
     slim = [{k: v for k, v in r.items() if k != "paths"} for r in runs]
-    (args.out / "bench_car.json").write_text(json.dumps(dict(raw=rates, a2c_10k=times, runs=slim), indent=2))
+    record = dict(raw=rates, a2c_10k=times, random=random_walk, steer=steer, runs=slim)
+    (args.out / "bench_car.json").write_text(json.dumps(record, indent=2))
     print(f"wrote {args.out / 'bench_car.json'}, sonar_car_learning_curves.png, sonar_car_trajectory.png")
 
 

@@ -16,6 +16,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
+
+from sb3_selfreflect.protocol import ProtocolConfig, protocol_world, run_protocol
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC (conjugate, reflect + rewind)": {},
@@ -28,15 +31,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-def run_one(job: tuple[str, int, str]) -> dict[str, Any]:
-    """Run one (variant, seed) in a worker process with one torch thread; its records stay on disk."""
-    import torch as th
-
-    from sb3_selfreflect.protocol import ProtocolConfig, run_protocol
-
+def run_one(job: tuple[str, int, str, dict[str, Any]]) -> dict[str, Any]:
+    """Run one (variant, seed, world) in a worker process with one torch thread; its records stay on disk."""
     th.set_num_threads(1)
-    name, seed, out = job
-    result = run_protocol(ProtocolConfig(seed=seed, **VARIANTS[name]), Path(out) / f"{slug(name)}/seed_{seed}", False)
+    name, seed, out, world = job
+    config = ProtocolConfig(seed=seed, env_kwargs=world, **VARIANTS[name])
+    result = run_protocol(config, Path(out) / f"{slug(name)}/seed_{seed}", False)
     return measures(name, seed, result)
 
 
@@ -103,6 +103,26 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def paired(runs: list[dict[str, Any]]) -> list[str]:
+    """The full method's cool-down success minus each other variant's, seed by seed (same features)."""
+    rng = np.random.default_rng(1)
+    first = next(iter(VARIANTS))
+    full = {r["seed"]: r["cooldown_success"] for r in runs if r["variant"] == first}
+    lines = []
+    for name in list(VARIANTS)[1:]:
+        other = {r["seed"]: r["cooldown_success"] for r in runs if r["variant"] == name}
+        seeds = sorted(set(full) & set(other))
+        if not seeds:
+            continue
+        diff = np.array([full[seed] - other[seed] for seed in seeds])
+        low, high = bootstrap_ci(diff, np.mean, rng)
+        lines.append(
+            f"{first} minus {name}: {diff.mean():+.2f} [{low:+.2f}, {high:+.2f}] over {len(seeds)} seeds "
+            f"(better on {(diff > 0).sum()}, worse on {(diff < 0).sum()})"
+        )
+    return lines
+
+
 def markdown(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| variant | seeds | cool-down success IQM [95 % CI] | median | SPL IQM [95 % CI] | steps / oracle "
@@ -126,14 +146,15 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    figure, axes = plt.subplots(1, 2, figsize=(12, 5))
     positions = np.arange(len(rows))
     for axis, key, label in ((axes[0], "success", "cool-down success (IQM)"), (axes[1], "spl", "cool-down SPL (IQM)")):
         values = np.array([r[f"{key}_iqm"] for r in rows])
         low = values - np.array([r[f"{key}_ci"][0] for r in rows])
         high = np.array([r[f"{key}_ci"][1] for r in rows]) - values
         axis.bar(positions, values, yerr=[low, high], capsize=4, color="#7fa7d9")
-        axis.set_xticks(positions, [r["variant"].replace(", ", ",\n").replace(" (", "\n(") for r in rows], fontsize=7)
+        names = [r["variant"].replace("SelfReflectAC", "SRAC").replace(" (", "\n(") for r in rows]
+        axis.set_xticks(positions, names, fontsize=7, rotation=30, ha="right")
         axis.set_ylim(0, 1.05)
         axis.set_ylabel(label)
     figure.suptitle("VisualHoming-v0, paper's protocol (30 training + 5 cool-down episodes), 95 % bootstrap CIs")
@@ -148,8 +169,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_protocol"))
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="a subset of the variants")
+    parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
     parser.add_argument("--resume", action="store_true", help="keep runs already on disk under --out, run the rest")
     args = parser.parse_args()
+    world = protocol_world(args.world)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     runs, jobs = [], []
     for name in args.variants:
@@ -158,7 +181,7 @@ def main() -> None:
             if args.resume and done.exists():
                 runs.append(measures(name, seed, json.loads(done.read_text())))
             else:
-                jobs.append((name, seed, str(args.out)))
+                jobs.append((name, seed, str(args.out), world))
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"{len(runs)} runs on disk, {len(jobs)} to run", flush=True)
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
@@ -175,6 +198,8 @@ def main() -> None:
     plot(rows, args.out / "bench_protocol.png")
     print()
     print(markdown(rows))
+    print("\npaired cool-down success differences, mean [95 % CI]:")
+    print("\n".join(paired(runs)))
     print(f"\nwrote {args.out / 'summary.json'} and {args.out / 'bench_protocol.png'}")
 
 

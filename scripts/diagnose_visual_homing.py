@@ -1,5 +1,6 @@
 """
-Why the paper's protocol is hard in VisualHoming-v0, in three measurements:
+Why the paper's protocol is hard in VisualHoming-v0 behind a barrier (``layout="block"``, 0.25 m
+steps), in three measurements:
 
 1. exploration: how often a uniformly random walk reaches home (position within the goal
    radius, heading within 30°) in a 500-step episode, per layout (robot kinematics only);
@@ -22,8 +23,11 @@ import envs  # noqa: F401  (registers the ids)
 from envs.arena import build_arena, make_arena
 from envs.bullet import direct_client
 from envs.diff_drive import DiffDriveRobot
-from sb3_selfreflect.protocol import PROTOCOL_WORLD, explore
+from sb3_selfreflect.protocol import explore
 from sb3_selfreflect.visual_features import DeepNRBFeatures
+
+# The world these measurements explain: the short barrier and the robot's default 0.25 m steps.
+BARRIER_WORLD = dict(layout="block", forward_step=0.25, goal_radius=0.4, goal_heading_tolerance=30.0)
 
 
 def random_walk_success(layout: str, episodes: int, radius: float, tolerance: float) -> tuple[float, float | None]:
@@ -104,7 +108,7 @@ def main() -> None:
                 f"   {layout:8s} radius {radius:.1f} m: reaches home in {rate:.0%} of episodes (median steps {median})"
             )
 
-    world_env = gym.make("VisualHoming-v0", terminate_on_success=False, **PROTOCOL_WORLD)
+    world_env = gym.make("VisualHoming-v0", terminate_on_success=False, **BARRIER_WORLD)
     world_env.reset(seed=0)
     world = world_env.unwrapped
     rng = np.random.default_rng(0)
@@ -124,7 +128,7 @@ def main() -> None:
             )
     print("\n3. greedy DeepNRB climber (calibrated σ, goal views at three distances), 150 steps")
     for name, layout in (("block", "block"), ("open", "open")):
-        climber_env = gym.make("VisualHoming-v0", terminate_on_success=False, **{**PROTOCOL_WORLD, "layout": layout})
+        climber_env = gym.make("VisualHoming-v0", terminate_on_success=False, **{**BARRIER_WORLD, "layout": layout})
         climber_env.reset(seed=0)
         climber = climber_env.unwrapped
         goal = climber.goal_views(5, 60.0, (-0.1, 0.0, 0.15))

@@ -12,7 +12,7 @@ import json
 import shutil
 from pathlib import Path
 
-from sb3_selfreflect.protocol import ALGORITHMS, PROTOCOL_WORLD, ProtocolConfig, run_protocol
+from sb3_selfreflect.protocol import ALGORITHMS, ProtocolConfig, protocol_world, run_protocol
 
 
 def main() -> None:
@@ -22,10 +22,10 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the per-episode records and stages here")
     parser.add_argument("--algo", choices=ALGORITHMS, default="selfreflect_ac")
     parser.add_argument("--no-reflection", action="store_true", help="the ablation: no reflect, no rewind")
-    parser.add_argument("--layout", help="VisualHoming-v0 layout (default: the protocol's, 'block')")
+    parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
     args = parser.parse_args()
     reflection = None if args.no_reflection or args.algo != "selfreflect_ac" else {}
-    world = {**PROTOCOL_WORLD, **({"layout": args.layout} if args.layout else {})}
+    world = protocol_world(args.world)
     config = ProtocolConfig(seed=args.seed, algo=args.algo, env_kwargs=world, reflection_kwargs=reflection)
     out = args.out / f"seed_{args.seed}"
     result = run_protocol(config, out)

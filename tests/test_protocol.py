@@ -7,7 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from sb3_selfreflect.protocol import ProtocolConfig, format_table, run_protocol, stage_summary
+from sb3_selfreflect.protocol import (
+    PROTOCOL_WORLD,
+    ProtocolConfig,
+    format_table,
+    protocol_world,
+    run_protocol,
+    stage_summary,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = dict(
@@ -57,4 +64,13 @@ def test_reproduce_paper_script_flags(tmp_path) -> None:
         text=True,
         check=False,
     )
-    assert run.returncode == 0 and "--seed" in run.stdout and "--json" in run.stdout
+    assert run.returncode == 0 and "--seed" in run.stdout and "--json" in run.stdout and "--world" in run.stdout
+
+
+def test_world_overrides_are_read_as_yaml_and_checked() -> None:
+    world = protocol_world(["layout=block", "forward_step=0.25", "terminate_on_success=false"])
+    assert world == {**PROTOCOL_WORLD, "layout": "block", "forward_step": 0.25, "terminate_on_success": False}
+    assert protocol_world() == PROTOCOL_WORLD and protocol_world() is not PROTOCOL_WORLD
+    for bad in ("layout", "=block", "forward step=1"):
+        with pytest.raises(ValueError, match="is not KEY=VALUE"):
+            protocol_world([bad])

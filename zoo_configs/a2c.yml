@@ -18,7 +18,8 @@ SonarCar-v0:
 # A2C on the paper's task, the same DeepNRB features and reward as SelfReflectAC.
 VisualHoming-v0:
   env_kwargs:
-    layout: block
+    layout: open
+    forward_step: 0.12
     goal_radius: 0.4
     goal_heading_tolerance: 30.0
     terminate_on_success: false

@@ -19,7 +19,8 @@ GridHoming-v0:
 # (goal views + an exploratory run) into the file below the first time, then reused.
 VisualHoming-v0:
   env_kwargs:
-    layout: block
+    layout: open
+    forward_step: 0.12
     goal_radius: 0.4
     goal_heading_tolerance: 30.0
     terminate_on_success: false   # the agent decides it is home (DeepNRB >= 0.97)
