@@ -152,25 +152,18 @@ def explore(
     return np.stack(images), np.stack(poses)
 
 
-def fit_features(
-    world: VisualHomingEnv,
-    seed: int = 0,
-    n_goal_views: int = 5,
-    goal_view_spread: float = 60.0,
-    goal_view_distances: tuple[float, ...] = (-0.1, 0.0, 0.15),
-    exploration_images: int = 400,
-    exploration_walk: int = 20,
-    feature_kwargs: dict[str, Any] | None = None,
-) -> tuple[DeepNRBFeatures, np.ndarray]:
+def fit_features(world: VisualHomingEnv, config: ProtocolConfig) -> DeepNRBFeatures:
     """
     Goal identification, the exploratory run and the feature model, in the simulated world.
 
-    :return: the fitted features and the exploration images
+    :param world: the simulated world
+    :param config: its ``seed``, goal-view, exploration and ``feature_kwargs`` settings
+    :return: the fitted features
     """
-    goal_views = world.goal_views(n_goal_views, goal_view_spread, tuple(goal_view_distances))
-    images, _ = explore(world, exploration_images, np.random.default_rng(seed), exploration_walk)
-    features = DeepNRBFeatures(**{"seed": seed, **(feature_kwargs or {})}).fit(images, goal_views)
-    return features, images
+    goal_views = world.goal_views(config.n_goal_views, config.goal_view_spread, tuple(config.goal_view_distances))
+    rng = np.random.default_rng(config.seed)
+    images, _ = explore(world, config.exploration_images, rng, config.exploration_walk)
+    return DeepNRBFeatures(**{"seed": config.seed, **config.feature_kwargs}).fit(images, goal_views)
 
 
 class SimulatedVisualGoalWrapper(VisualGoalWrapper):
@@ -183,7 +176,7 @@ class SimulatedVisualGoalWrapper(VisualGoalWrapper):
     :param features: path of the ``.npz`` feature model
     :param reward: keyword arguments of :class:`VisualReward`
     :param seed: seed of the fitting
-    :param fit_kwargs: other keyword arguments of :func:`fit_features`
+    :param fit_kwargs: goal-view, exploration and ``feature_kwargs`` fields of :class:`ProtocolConfig`
     """
 
     def __init__(
@@ -196,7 +189,7 @@ class SimulatedVisualGoalWrapper(VisualGoalWrapper):
     ) -> None:
         path = Path(features)
         if not path.exists():
-            model, _ = fit_features(env.unwrapped, seed=seed, **fit_kwargs)
+            model = fit_features(env.unwrapped, ProtocolConfig(seed=seed, **fit_kwargs))
             path.parent.mkdir(parents=True, exist_ok=True)
             model.save(path)
         super().__init__(env, str(path), reward)
@@ -293,16 +286,7 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     world_kwargs = {"terminate_on_success": False, **config.env_kwargs}
     world = gym.make("VisualHoming-v0", max_episode_steps=config.max_episode_steps, **world_kwargs)
     world.reset(seed=config.seed)
-    features, _ = fit_features(
-        world.unwrapped,
-        config.seed,
-        config.n_goal_views,
-        config.goal_view_spread,
-        config.goal_view_distances,
-        config.exploration_images,
-        config.exploration_walk,
-        config.feature_kwargs,
-    )
+    features = fit_features(world.unwrapped, config)
     features.save(out / "features.npz")
     prepared = time.perf_counter()
 

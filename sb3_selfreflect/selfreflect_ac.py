@@ -2,6 +2,7 @@
 
 import sys
 import time
+from collections.abc import Iterator
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -26,6 +27,12 @@ ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
 
 def _flat(tensors: list[th.Tensor] | tuple[th.Tensor, ...]) -> th.Tensor:
     return th.cat([t.reshape(-1) for t in tensors])
+
+
+def _unflat(params: list[nn.Parameter], flat: th.Tensor) -> Iterator[tuple[nn.Parameter, th.Tensor]]:
+    """Each parameter with its piece of a flat vector, shaped like it (the inverse of :func:`_flat`)."""
+    pieces = flat.split([param.numel() for param in params])
+    return ((param, piece.view_as(param)) for param, piece in zip(params, pieces))
 
 
 class SelfReflectAC(BaseAlgorithm):
@@ -352,19 +359,14 @@ class SelfReflectAC(BaseAlgorithm):
 
     @staticmethod
     def _add_to(params: list[nn.Parameter], flat_step: th.Tensor) -> None:
-        offset = 0
-        for param in params:
-            n = param.numel()
-            param.data.add_(flat_step[offset : offset + n].view_as(param))
-            offset += n
+        for param, chunk in _unflat(params, flat_step):
+            param.data.add_(chunk)
 
     @staticmethod
     def _set(params: list[nn.Parameter], flat_values: th.Tensor) -> None:
-        offset = 0
-        for param in params:
-            n = param.numel()
-            param.data.copy_(flat_values[offset : offset + n].view_as(param))
-            offset += n
+        # A copy, not vector_to_parameters: that would make the parameters views of flat_values.
+        for param, chunk in _unflat(params, flat_values):
+            param.data.copy_(chunk)
 
     def _check_finite(self, reward: float, observation: np.ndarray, terminal_observation: Any) -> None:
         if not np.isfinite(reward):

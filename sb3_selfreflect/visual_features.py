@@ -148,13 +148,10 @@ class DeepNRBFeatures:
         n = len(self.goal_codes)
         if n < 2:
             raise ValueError("calibrating σ needs at least two goal views; give sigma_scale or sigma instead")
-        codes = self.goal_codes
         others = ~np.eye(n, dtype=bool)
-        difference = codes[:, None] - codes[None]  # (J, J, F, cells)
+        distances = self._distances(self.goal_codes)  # (J, J, F[, cells])
         if self.config["granularity"] == "filter":
-            distances = np.linalg.norm(difference, axis=3)[..., None]
-        else:
-            distances = np.abs(difference)
+            distances = distances[..., None]
         base = median[:, None]
 
         def leave_one_out(scale: float) -> float:
