@@ -7,6 +7,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+
 DEFAULT_LAYOUT: tuple[str, ...] = (
     "G....",
     ".....",
@@ -16,7 +18,6 @@ DEFAULT_LAYOUT: tuple[str, ...] = (
 )
 # Headings, clockwise from north: (row, column) change of one forward step.
 _HEADINGS = np.array([(-1, 0), (0, 1), (1, 0), (0, -1)])
-FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
 
 
 class GridHomingEnv(gym.Env):

@@ -37,16 +37,17 @@ class ActionSpec:
     degrees: int = 0
 
 
-# Forward ~0.25 m, turns ~45° on an NXT base with 56 mm wheels and a 12 cm track (the twin's).
+# Forward ~0.25 m, turns ~45° on an NXT base with 56 mm wheels and a 12 cm track (the twin's),
+# indexed by the ids of envs.actions.
 DEFAULT_ACTIONS: tuple[ActionSpec, ...] = (
-    ActionSpec(60, 60, 0.84),
-    ActionSpec(-50, 50, 0.19),
-    ActionSpec(50, -50, 0.19),
+    ActionSpec(60, 60, 0.84),  # FORWARD
+    ActionSpec(-50, 50, 0.19),  # TURN_LEFT
+    ActionSpec(50, -50, 0.19),  # TURN_RIGHT
 )
 
 
 class Goal(Protocol):
-    """What turns camera images into the agent's task (``sb3_selfreflect.visual_goal.VisualGoal`` is one)."""
+    """What turns camera images into the agent's task (``sb3_selfreflect.vision.visual_goal.VisualGoal`` is one)."""
 
     observation_space: spaces.Box
 

@@ -11,6 +11,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from envs.arena import ArenaSpec
 
 
@@ -120,7 +121,7 @@ def shortest_actions(
     quantum: float = 0.02,
 ) -> list[int] | None:
     """
-    Breadth-first search over the poses the noise-free actions reach (0 forward, 1 left, 2 right),
+    Breadth-first search over the poses the noise-free actions reach (:mod:`envs.actions`),
     checking each forward move along its whole length. Poses closer than ``quantum`` metres and
     1° are merged; each kept pose is reached exactly by its action sequence.
 
@@ -164,7 +165,9 @@ def shortest_actions(
         right[:, 2] -= motion.turn_angle
         candidates = np.concatenate([ahead[~blocked], left, right])
         parent = np.concatenate([np.flatnonzero(~blocked), np.arange(len(poses)), np.arange(len(poses))])
-        action = np.concatenate([np.zeros((~blocked).sum(), int), np.ones(len(poses), int), np.full(len(poses), 2)])
+        action = np.concatenate(
+            [np.full((~blocked).sum(), FORWARD), np.full(len(poses), TURN_LEFT), np.full(len(poses), TURN_RIGHT)]
+        )
         keys = _keys(candidates, quantum, half, n_cells)
         _, first = np.unique(keys, return_index=True)
         keep = np.sort(first[~visited[keys[first]]])

@@ -6,13 +6,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from envs.actions import FORWARD, TURN_LEFT
 from envs.arena import ArenaSpec, build_arena, make_arena
 from envs.bullet import direct_client
 from envs.diff_drive import DiffDriveRobot, RobotSpec
 from envs.oracle import Motion, geodesic_field, shortest_actions
 from envs.topdown import TopDownCanvas
-
-FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
 
 
 def _wrap(angle: float) -> float:

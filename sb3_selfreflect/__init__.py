@@ -1,12 +1,15 @@
 """sb3-selfreflect: self-reflective deep reinforcement learning for robot navigation, on Stable-Baselines3."""
 
-from sb3_selfreflect.episodes import EpisodeRecord
-from sb3_selfreflect.policies import BlendedPolicy
-from sb3_selfreflect.reflection import PaperRule, SelfReflectionCallback
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC
-from sb3_selfreflect.traces import EligibilityTrace
+from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.selfreflect_ac import (
+    BlendedPolicy,
+    EligibilityTrace,
+    PaperRule,
+    SelfReflectAC,
+    SelfReflectionCallback,
+)
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "BlendedPolicy",

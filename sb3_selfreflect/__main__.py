@@ -2,6 +2,6 @@
 
 import sys
 
-from sb3_selfreflect.cli import main
+from sb3_selfreflect.experiments.cli import main
 
 sys.exit(main())

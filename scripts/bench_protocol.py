@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_selfreflect.protocol import ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect import EpisodeRecord
+from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC (conjugate, reflect + rewind)": {},
@@ -42,17 +43,19 @@ def run_one(job: tuple[str, int, str, dict[str, Any]]) -> dict[str, Any]:
 
 def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
     """The figures of one run, from its ``episodes.json`` document."""
-    cooldown = [r for r in result["records"] if r["phase"] == "cooldown"]
-    train = [r for r in result["records"] if r["phase"] == "train"]
-    spl = [r["success"] * r["oracle_steps"] / max(r["oracle_steps"], r["steps"]) for r in cooldown]
+    records = [EpisodeRecord.from_dict(r) for r in result["records"]]
+    cooldown = [r for r in records if not r.learned]
+    train = [r for r in records if r.learned]
+    oracle = [r.end_info["oracle_steps"] for r in cooldown]
+    spl = [r.success * o / max(o, r.length) for r, o in zip(cooldown, oracle)]
     return dict(
         variant=name,
         seed=seed,
-        cooldown_success=float(np.mean([r["success"] for r in cooldown])),
+        cooldown_success=float(np.mean([r.success for r in cooldown])),
         cooldown_spl=float(np.mean(spl)),
-        cooldown_steps=[r["steps"] for r in cooldown],
-        cooldown_oracle=[r["oracle_steps"] for r in cooldown],
-        train_success=float(np.mean([r["success"] for r in train])),
+        cooldown_steps=[r.length for r in cooldown],
+        cooldown_oracle=oracle,
+        train_success=float(np.mean([r.success for r in train])),
         stages=[s["mean_steps"] for s in result["stages"]],
         seconds=result["seconds"]["total"],
     )

@@ -23,8 +23,8 @@ import envs  # noqa: F401  (registers the ids)
 from envs.arena import build_arena, make_arena
 from envs.bullet import direct_client
 from envs.diff_drive import DiffDriveRobot
-from sb3_selfreflect.protocol import explore
-from sb3_selfreflect.visual_features import DeepNRBFeatures
+from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.simulated import explore
 
 # The world these measurements explain: the short barrier and the robot's default 0.25 m steps.
 BARRIER_WORLD = dict(layout="block", forward_step=0.25, goal_radius=0.4, goal_heading_tolerance=30.0)

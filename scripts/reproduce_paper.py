@@ -1,43 +1,12 @@
 """
-The paper's experiment in simulation (VisualHoming-v0): goal identification, one exploratory run,
-the deep features, 30 training episodes of SelfReflectAC with self-reflection, 5 cool-down
-episodes without learning. Prints the per-episode table and the three stage averages (Fig. 3),
-writes the figures, the records and TensorBoard logs.
+The paper's experiment in simulation: the same as ``sb3-selfreflect paper`` (its flags: ``--help``).
 
     python scripts/reproduce_paper.py --seed 0 --out runs/paper --json runs/paper/seed_0.json
 """
 
-import argparse
-import json
-import shutil
-from pathlib import Path
+import sys
 
-from sb3_selfreflect.protocol import ALGORITHMS, ProtocolConfig, protocol_world, run_protocol
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/paper"), help="folder for figures, model, logs")
-    parser.add_argument("--json", type=Path, help="also write the per-episode records and stages here")
-    parser.add_argument("--algo", choices=ALGORITHMS, default="selfreflect_ac")
-    parser.add_argument("--no-reflection", action="store_true", help="the ablation: no reflect, no rewind")
-    parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
-    args = parser.parse_args()
-    reflection = None if args.no_reflection or args.algo != "selfreflect_ac" else {}
-    world = protocol_world(args.world)
-    config = ProtocolConfig(seed=args.seed, algo=args.algo, env_kwargs=world, reflection_kwargs=reflection)
-    out = args.out / f"seed_{args.seed}"
-    result = run_protocol(config, out)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(out / "episodes.json", args.json)
-    print(f"\nrecords:     {args.json or out / 'episodes.json'}")
-    print(f"figures:     {out / 'fig3_steps.png'}, {out / 'fig4_parameters.png'}")
-    print(f"model:       {out / 'model.zip'} (features: {out / 'features.npz'})")
-    print(f"TensorBoard: tensorboard --logdir {out / 'tensorboard'}")
-    print(json.dumps({"cooldown_success_rate": result["cooldown_success_rate"]}))
-
+from sb3_selfreflect.experiments.paper import main
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

@@ -47,7 +47,7 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
 
 
 def reference_beta(rule: str, g: np.ndarray, g_prev: np.ndarray, p_prev: np.ndarray) -> float:
-    """β of eq. (7), written from the paper independently of sb3_selfreflect.traces."""
+    """β of eq. (7), written from the paper independently of sb3_selfreflect.selfreflect_ac.traces."""
     if rule == "FR":
         den = g_prev @ g_prev
         return 0.0 if den <= 1e-12 else (g @ g) / den

@@ -5,7 +5,7 @@ import pytest
 
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC
-from sb3_selfreflect.checkpoints import AtomicCheckpointCallback, save_atomically
+from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, save_atomically
 
 
 def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatch) -> None:

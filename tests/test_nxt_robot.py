@@ -25,8 +25,8 @@ from envs.nxt_robot import NXTRobotVecEnv
 from envs.nxt_twin import DigitalTwin
 from envs.transition_log import read_log
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
-from sb3_selfreflect.protocol import ProtocolConfig, fit_features
-from sb3_selfreflect.visual_goal import VisualGoal
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
+from sb3_selfreflect.vision.visual_goal import VisualGoal
 
 SCALE = 4.0  # the twin runs four times faster than real time
 
@@ -127,7 +127,7 @@ def test_bad_actions_are_rejected(twin, tmp_path) -> None:
 
 def test_selfreflect_ac_trains_through_the_robot(twin, tmp_path) -> None:
     world = gym.make("VisualHoming-v0", terminate_on_success=False).unwrapped  # the twin's arena, its own client
-    features = fit_features(world, ProtocolConfig(seed=0, exploration_images=120, feature_kwargs=dict(epochs=300)))
+    features = fit_features(world, FeatureFit(exploration_images=120, feature_kwargs=dict(epochs=300)), seed=0)
     world.close()
     env = robot(twin, tmp_path, goal=VisualGoal(features), max_episode_steps=5)
     model = SelfReflectAC("BlendedPolicy", env, seed=0, actor_learning_rate=0.05)

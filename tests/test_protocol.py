@@ -6,23 +6,19 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
-from sb3_selfreflect.protocol import (
-    PROTOCOL_WORLD,
-    ProtocolConfig,
-    format_table,
-    protocol_world,
-    run_protocol,
-    stage_summary,
-)
+from sb3_selfreflect import EpisodeRecord
+from sb3_selfreflect.experiments.protocol import PROTOCOL_WORLD, ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect.experiments.report import format_table, stage_summary
+from sb3_selfreflect.vision.simulated import FeatureFit
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = dict(
     training_episodes=3,
     cooldown_episodes=2,
     max_episode_steps=25,
-    exploration_images=80,
-    feature_kwargs=dict(epochs=100),
+    fit=FeatureFit(exploration_images=80, feature_kwargs=dict(epochs=100)),
 )
 
 
@@ -35,22 +31,25 @@ def test_protocol_writes_records_stages_figures_and_logs(tmp_path, algo: str) ->
     records = result["records"]
     assert [r["phase"] for r in records] == ["train"] * 3 + ["cooldown"] * 2
     assert [r["episode"] for r in records] == [1, 2, 3, 4, 5]
-    assert all(1 <= r["steps"] <= 25 and 0 <= r["deep_nrb"] <= 1 and r["oracle_steps"] > 0 for r in records)
+    truth = [r["end_info"] for r in records]
+    assert all(1 <= r["length"] <= 25 for r in records)
+    assert all(0 <= t["deep_nrb"] <= 1 and t["oracle_steps"] > 0 and len(t["pose"]) == 3 for t in truth)
     assert json.loads((tmp_path / "episodes.json").read_text())["records"] == records
     assert {s["name"][:7] for s in result["stages"]} == {"stage 1", "stage 2", "stage 3"}
     assert (tmp_path / "fig3_steps.png").stat().st_size > 5000
     assert (tmp_path / "fig4_parameters.png").exists() == (algo == "selfreflect_ac")
     assert (tmp_path / "features.npz").exists() and (tmp_path / "model.zip").exists()
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
-    table = format_table(result)
+    table = format_table([EpisodeRecord.from_dict(r) for r in records], result["stages"], result["seconds"])
     assert "stage 3: cool-down" in table and table.count("\n") >= 8
 
 
 def test_stage_summary_follows_the_papers_split() -> None:
-    records = [dict(episode=i, steps=10 * i, success=i % 2 == 0) for i in range(1, 36)]
+    records = [EpisodeRecord(i - 1, 10 * i, 0.0, i % 2 == 0, False, i <= 30) for i in range(1, 36)]
     stages = stage_summary(records, 30)
     assert [(s["first"], s["last"]) for s in stages] == [(1, 9), (10, 30), (31, 35)]
     assert stages[0]["mean_steps"] == 50.0 and stages[2]["mean_steps"] == 330.0
+    assert [s["success_rate"] for s in stages] == [4 / 9, 11 / 21, 0.4]
 
 
 def test_reproduce_paper_script_flags(tmp_path) -> None:
@@ -74,3 +73,9 @@ def test_world_overrides_are_read_as_yaml_and_checked() -> None:
     for bad in ("layout", "=block", "forward step=1"):
         with pytest.raises(ValueError, match="is not KEY=VALUE"):
             protocol_world([bad])
+
+
+def test_yaml_visual_homing_worlds_are_the_protocols() -> None:
+    for name in ("selfreflect_ac.yml", "a2c.yml"):
+        entry = yaml.safe_load((ROOT / "zoo_configs" / name).read_text())["VisualHoming-v0"]
+        assert entry["env_kwargs"] == {**PROTOCOL_WORLD, "terminate_on_success": False}, name

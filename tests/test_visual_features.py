@@ -8,10 +8,11 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
-from sb3_selfreflect.patch_autoencoder import PatchAutoencoder, sample_patches
-from sb3_selfreflect.protocol import explore
-from sb3_selfreflect.visual_features import DeepNRBFeatures
-from sb3_selfreflect.visual_goal import FORWARD, TURN_LEFT, TURN_RIGHT, VisualGoalWrapper, VisualReward
+from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.patch_autoencoder import PatchAutoencoder, sample_patches
+from sb3_selfreflect.vision.simulated import explore
+from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper, VisualReward
 
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 

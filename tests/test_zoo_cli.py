@@ -42,7 +42,7 @@ def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
     model = tmp_path / "logs/selfreflect_ac/GridHoming-v0_1/GridHoming-v0.zip"
     assert model.exists()
     config = yaml.load((model.parent / "GridHoming-v0/config.yml").read_text(), Loader=yaml.UnsafeLoader)
-    assert dict(config)["actor_learning_rate"] == 50.0
+    assert dict(config)["env_kwargs"] == {"step_reward": 0.07}
     found = tags(tmp_path / "tb")
     assert {
         "train/td_error",
@@ -123,7 +123,7 @@ def test_optimize_two_workers_share_one_study(tmp_path) -> None:
 def test_yaml_env_kwargs_reach_the_evaluation_env(tmp_path) -> None:
     from rl_zoo3.exp_manager import ExperimentManager as StockManager
 
-    from sb3_selfreflect.zoo import ExperimentManager, register
+    from sb3_selfreflect.experiments.zoo import ExperimentManager, register
 
     register()
     managers = {}

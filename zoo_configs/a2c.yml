@@ -11,8 +11,6 @@ SonarCar-v0:
   n_steps: 8
   gamma: 0.97
   gae_lambda: 0.95
-  ent_coef: 0.0
-  vf_coef: 0.5
   learning_rate: !!float 1e-3
 
 # A2C on the paper's task, the same DeepNRB features and reward as SelfReflectAC.
@@ -24,10 +22,9 @@ VisualHoming-v0:
     goal_heading_tolerance: 30.0
     terminate_on_success: false
   env_wrapper:
-    - sb3_selfreflect.protocol.SimulatedVisualGoalWrapper:
+    - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:
         features: logs/visual_homing_features.npz
   n_envs: 1
   n_timesteps: 15000
   policy: 'MlpPolicy'
-  n_steps: 5
   gamma: 0.9

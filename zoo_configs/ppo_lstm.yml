@@ -8,9 +8,6 @@ SonarCar-v0:
   policy: 'MlpLstmPolicy'
   normalize: true
   n_steps: 64
-  batch_size: 128
   n_epochs: 4
   gamma: 0.97
-  gae_lambda: 0.95
   ent_coef: 0.01
-  learning_rate: !!float 3e-4

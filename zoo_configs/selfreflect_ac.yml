@@ -1,5 +1,7 @@
 # SelfReflectAC, rl-zoo3 format:
 #   sb3-selfreflect train --algo selfreflect_ac --env GridHoming-v0 --conf-file zoo_configs/selfreflect_ac.yml
+# An entry names only what differs from SelfReflectAC's constructor defaults (tests check it);
+# the VisualHoming-v0 world is the protocol's (sb3_selfreflect.experiments.protocol.PROTOCOL_WORLD).
 
 # A vector-observation world: one-hot cell and heading.
 GridHoming-v0:
@@ -9,11 +11,8 @@ GridHoming-v0:
   policy: BlendedPolicy
   callback:
     - sb3_selfreflect.SelfReflectionCallback
-    - sb3_selfreflect.monitoring.PaperFiguresCallback:
+    - sb3_selfreflect.selfreflect_ac.monitoring.PaperFiguresCallback:
         every: 25
-  learning_rate: 0.5
-  actor_learning_rate: 50.0
-  gamma: 0.9
 
 # The paper's task: the camera world seen through DeepNRB features; the feature model is fitted
 # (goal views + an exploratory run) into the file below the first time, then reused.
@@ -25,17 +24,13 @@ VisualHoming-v0:
     goal_heading_tolerance: 30.0
     terminate_on_success: false   # the agent decides it is home (DeepNRB >= 0.97)
   env_wrapper:
-    - sb3_selfreflect.protocol.SimulatedVisualGoalWrapper:
+    - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:
         features: logs/visual_homing_features.npz
   callback:
     - sb3_selfreflect.SelfReflectionCallback
-    - sb3_selfreflect.monitoring.PaperFiguresCallback:
+    - sb3_selfreflect.selfreflect_ac.monitoring.PaperFiguresCallback:
         every: 5
   n_timesteps: 15000
   policy: BlendedPolicy
-  learning_rate: 0.5
   actor_learning_rate: 0.04       # 50 / mean |F|^2 of the exploration images (~1200)
-  gamma: 0.9
-  exploration_initial_eps: 0.3
-  exploration_fraction: 0.5
   success_key: null               # success = ended by the visual goal, not the simulator's ground truth

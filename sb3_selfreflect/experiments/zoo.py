@@ -11,7 +11,7 @@ import optuna
 from rl_zoo3 import exp_manager, hyperparams_opt, utils
 
 import envs  # noqa: F401  (registers the environment ids)
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC
+from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
 ALGO_ID = "selfreflect_ac"
 # Keys of an rl-zoo3 YAML entry that are not hyperparameters of the algorithm.

@@ -15,10 +15,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import LinearSchedule, safe_mean
 from torch import nn
 
-from sb3_selfreflect.episodes import EpisodeRecord
-from sb3_selfreflect.policies import BlendedPolicy
-from sb3_selfreflect.schedules import as_schedule
-from sb3_selfreflect.traces import BetaRule, EligibilityTrace, TraceMode
+from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.common.schedules import as_schedule
+from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy
+from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, TraceMode
 
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
 ActorUpdate = Literal["winner", "all"]

@@ -16,14 +16,13 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
+from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
 from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
-from sb3_selfreflect.checkpoints import AtomicCheckpointCallback
-from sb3_selfreflect.protocol import SELFREFLECT_DEFAULTS, actor_learning_rate
-from sb3_selfreflect.reflection import SelfReflectionCallback
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC
-from sb3_selfreflect.visual_features import DeepNRBFeatures
-from sb3_selfreflect.visual_goal import VisualGoal
+from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
+from sb3_selfreflect.vision.visual_goal import VisualGoal
 
 # A small turn in place, for the goal views (~10° on an NXT base).
 GOAL_VIEW_TURN = ActionSpec(-40, 40, 0.05)
@@ -48,14 +47,14 @@ def record_goal_views(env: NXTRobotVecEnv, n: int = 5, turn: ActionSpec = GOAL_V
 
 def record_exploration(env: NXTRobotVecEnv, steps: int, seed: int = 0) -> np.ndarray:
     """
-    The exploratory run: random actions, forward more often than turns.
+    The exploratory run: the exploration walk (:func:`envs.actions.exploration_action`).
 
     :return: (steps + 1, H, W, 3) uint8
     """
     rng = np.random.default_rng(seed)
     images = [env.frame()]
     for _ in range(steps):
-        images.append(env.act(0 if rng.random() < 0.6 else int(rng.integers(1, 3))))
+        images.append(env.act(exploration_action(rng)))
     env.link.stop()
     return np.stack(images)
 
@@ -71,7 +70,7 @@ def train_on_robot(env: NXTRobotVecEnv, episodes: int, out: Path, seed: int = 0,
         env,
         seed=seed,
         tensorboard_log=str(out / "tensorboard"),
-        **{**SELFREFLECT_DEFAULTS, **hyperparameters},
+        **hyperparameters,
     )
     callbacks = [
         SelfReflectionCallback(),
@@ -79,9 +78,7 @@ def train_on_robot(env: NXTRobotVecEnv, episodes: int, out: Path, seed: int = 0,
         AtomicCheckpointCallback(out / "model.zip"),
     ]
     model.learn(episodes * env.max_episode_steps, callback=callbacks, log_interval=1)
-    history = [
-        dict(episode=e.index + 1, steps=e.length, success=e.success, decision=e.decision) for e in model.episode_history
-    ]
+    history = [episode.to_dict() for episode in model.episode_history]
     (out / "episodes.json").write_text(json.dumps(history, indent=2))
     return model
 

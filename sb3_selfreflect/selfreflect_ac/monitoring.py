@@ -6,8 +6,9 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, HParam, Image
 
-from sb3_selfreflect import figures
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC
+from envs.actions import action_name
+from sb3_selfreflect.selfreflect_ac import figures
+from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
 # Non-scalar entries go to TensorBoard only.
 _TENSORBOARD_ONLY = ("stdout", "log", "json", "csv")
@@ -72,19 +73,9 @@ class PaperFiguresCallback(BaseCallback):
         return True
 
     def _figures(self) -> None:
-        records = [
-            dict(
-                episode=e.index + 1,
-                steps=e.length,
-                success=e.success,
-                decision=e.decision,
-                phase="train" if e.learned else "cooldown",
-            )
-            for e in self.model.episode_history
-        ]
         self.logger.record(
             "figures/steps_per_episode",
-            Figure(figures.steps_figure(records, []), close=True),
+            Figure(figures.steps_figure(self.model.episode_history, []), close=True),
             exclude=_TENSORBOARD_ONLY,
         )
         policy = self.model.policy
@@ -93,8 +84,7 @@ class PaperFiguresCallback(BaseCallback):
         )
         theta = policy.actor_layer().weight.detach().cpu()
         for index, row in enumerate(theta):
-            name = figures.ACTION_NAMES[index] if index < len(figures.ACTION_NAMES) else f"action_{index}"
-            self.logger.record(f"weights/actor_{name}", row.clone(), exclude=_TENSORBOARD_ONLY)
+            self.logger.record(f"weights/actor_{action_name(index)}", row.clone(), exclude=_TENSORBOARD_ONLY)
         self.logger.record(
             "weights/critic", policy.critic_net.weight.detach().cpu().reshape(-1).clone(), exclude=_TENSORBOARD_ONLY
         )

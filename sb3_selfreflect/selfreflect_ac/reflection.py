@@ -5,8 +5,8 @@ from dataclasses import dataclass
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_selfreflect.episodes import Decision, EpisodeRecord
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC
+from sb3_selfreflect.common.episodes import Decision, EpisodeRecord
+from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
 DecisionFn = Callable[[EpisodeRecord, Sequence[EpisodeRecord]], Decision]
 

@@ -11,7 +11,7 @@ import numpy as np
 import torch as th
 from torch.nn import functional
 
-from sb3_selfreflect.patch_autoencoder import PatchAutoencoder, sample_patches
+from sb3_selfreflect.vision.patch_autoencoder import PatchAutoencoder, sample_patches
 
 GRANULARITIES: tuple[str, ...] = ("cell", "filter")
 _FORMAT = "sb3-selfreflect DeepNRBFeatures 1"
@@ -52,7 +52,7 @@ class DeepNRBFeatures:
     :param seed: seed of the patch sampling and the autoencoder
 
     After :meth:`fit`, :attr:`mean_square_norm` is the mean ‖F‖² over the fitting images: the
-    scale step sizes are set by (see ``sb3_selfreflect.protocol.actor_learning_rate``).
+    scale step sizes are set by (see ``sb3_selfreflect.experiments.protocol.actor_learning_rate``).
     """
 
     def __init__(
@@ -291,3 +291,15 @@ class DeepNRBFeatures:
         model.reconstruction_error = tuple(meta["reconstruction_error"])
         model.mean_square_norm = meta["mean_square_norm"]
         return model
+
+
+def actor_learning_rate(features: DeepNRBFeatures, actor_step: float = 50.0) -> float:
+    """
+    SelfReflectAC's α_θ for these features: ``actor_step`` / mean ‖F‖², the effective step of
+    ``actor_learning_rate=actor_step`` on one-hot features (``docs/ALGORITHM.md``, "Scales").
+
+    :param features: a fitted feature model
+    :param actor_step: the step on one-hot features
+    :return: the actor's learning rate
+    """
+    return actor_step / features.mean_square_norm

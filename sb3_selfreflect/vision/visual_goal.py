@@ -11,9 +11,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_selfreflect.visual_features import DeepNRBFeatures
-
-FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
+from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_selfreflect.vision.features import DeepNRBFeatures
 
 
 @dataclass(frozen=True)

@@ -4,38 +4,36 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
-from sb3_selfreflect.policies import BlendedPolicy
+from envs.actions import action_name
+from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy
 
-ACTION_NAMES = ("forward", "left", "right")
 
-
-def steps_figure(records: Sequence[dict[str, Any]], stages: Sequence[dict[str, Any]], title: str = "") -> plt.Figure:
+def steps_figure(records: Sequence[EpisodeRecord], stages: Sequence[dict[str, Any]], title: str = "") -> Figure:
     """
     Fig. 3: steps of every episode, reflect (green) and rewind (red) marks, failures hatched, and
     each stage's average as a dashed red bar.
 
-    :param records: per-episode records with ``episode``, ``steps``, ``success``, ``decision``, ``phase``
+    :param records: the episodes
     :param stages: ``{"name", "first", "last", "mean_steps"}`` per stage (episode numbers, 1-based)
     :param title: figure title
     """
-    figure, axis = plt.subplots(figsize=(9, 4))
-    episodes = np.array([r["episode"] for r in records])
-    steps = np.array([r["steps"] for r in records])
-    colours = ["#7fa7d9" if r["phase"] == "train" else "#f2b35e" for r in records]
+    figure = Figure(figsize=(9, 4))
+    axis = figure.subplots()
+    episodes = np.array([r.number for r in records])
+    steps = np.array([r.length for r in records])
+    colours = ["#7fa7d9" if r.learned else "#f2b35e" for r in records]
     bars = axis.bar(episodes, steps, color=colours, edgecolor="#333333", linewidth=0.5)
+    marks = {"reflect": ("v", "#2a9d3f"), "rewind": ("x", "#d62828")}
     for bar, record in zip(bars, records):
-        if not record["success"]:
+        if not record.success:
             bar.set_hatch("//")
-        if record.get("decision") == "reflect":
-            axis.plot(record["episode"], record["steps"] + 0.02 * steps.max(), "v", color="#2a9d3f", markersize=9)
-        elif record.get("decision") == "rewind":
-            axis.plot(record["episode"], record["steps"] + 0.02 * steps.max(), "x", color="#d62828", markersize=9)
+        if record.decision is not None:
+            marker, colour = marks[record.decision]
+            axis.plot(record.number, record.length + 0.02 * steps.max(), marker, color=colour, markersize=9)
     for stage in stages:
         axis.hlines(stage["mean_steps"], stage["first"] - 0.4, stage["last"] + 0.4, colors="#d62828", linestyles="--")
         axis.text(stage["first"], stage["mean_steps"], f" {stage['mean_steps']:.1f}", color="#d62828", va="bottom")
@@ -47,7 +45,7 @@ def steps_figure(records: Sequence[dict[str, Any]], stages: Sequence[dict[str, A
     return figure
 
 
-def parameters_figure(policy: BlendedPolicy) -> plt.Figure:
+def parameters_figure(policy: BlendedPolicy) -> Figure:
     """
     Fig. 4: the actor layer's weights per action (left) and the size of each action's weights next
     to its critic weight (right).
@@ -56,8 +54,9 @@ def parameters_figure(policy: BlendedPolicy) -> plt.Figure:
     """
     theta = policy.actor_layer().weight.detach().cpu().numpy()
     w = policy.critic_net.weight.detach().cpu().numpy().ravel()
-    names = [ACTION_NAMES[i] if i < len(ACTION_NAMES) else f"action {i}" for i in range(len(theta))]
-    figure, (left, right) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw=dict(width_ratios=[3, 1]))
+    names = [action_name(i) for i in range(len(theta))]
+    figure = Figure(figsize=(11, 4))
+    left, right = figure.subplots(1, 2, gridspec_kw=dict(width_ratios=[3, 1]))
     for row, name in zip(theta, names):
         left.plot(row, label=name, linewidth=1)
     left.set_xlabel("feature")
@@ -73,9 +72,8 @@ def parameters_figure(policy: BlendedPolicy) -> plt.Figure:
     return figure
 
 
-def save(figure: plt.Figure, path: str | Path) -> Path:
-    """Write a figure as PNG and close it."""
+def save(figure: Figure, path: str | Path) -> Path:
+    """Write a figure as PNG."""
     path = Path(path)
     figure.savefig(path, dpi=110)
-    plt.close(figure)
     return path

@@ -9,6 +9,7 @@ SelfReflectAC and the worlds registered, the same flags; plus this project's own
 """
 
 import difflib
+import importlib
 import inspect
 import os
 import random
@@ -24,6 +25,7 @@ import yaml
 
 USAGE = (
     "usage: sb3-selfreflect {train,enjoy,record-video,optimize} [rl-zoo3 flags...]\n"
+    "       sb3-selfreflect paper [--seed 0] [--out runs/paper] [--world KEY=VALUE ...]   (docs/PROTOCOL.md)\n"
     "       sb3-selfreflect robot {goal-views,explore,fit-features,train} [flags...]   (docs/ROBOT.md)\n"
     "       sb3-selfreflect twin [--nxt-port 2727] [--camera-port 8000] [--time-scale 1]\n"
     "       sb3-selfreflect <command> --help   for the flags (they are rl-zoo3's)\n"
@@ -54,7 +56,7 @@ def check_config(argv: list[str]) -> None:
     """
     from rl_zoo3.utils import ALGOS
 
-    from sb3_selfreflect.zoo import ZOO_KEYS
+    from sb3_selfreflect.experiments.zoo import ZOO_KEYS
 
     algo, env_id, conf = _flag(argv, "--algo") or "ppo", _flag(argv, "--env"), _flag(argv, "-conf", "--conf-file")
     if algo not in ALGOS:
@@ -123,8 +125,12 @@ COMMANDS: dict[str, tuple[Callable[[], None], list[str]]] = {
     "enjoy": (_enjoy, []),
     "record-video": (_record_video, []),
 }
-# This project's own commands: the real robot's protocol, and its digital twin.
-OWN_COMMANDS = ("robot", "twin")
+# This project's own commands: the paper's experiment in simulation, the real robot's protocol, its twin.
+OWN_COMMANDS: dict[str, str] = {
+    "paper": "sb3_selfreflect.experiments.paper",
+    "robot": "sb3_selfreflect.experiments.robot",
+    "twin": "envs.nxt_twin",
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sb3-selfreflect: unknown command {command!r}\n{USAGE}", file=sys.stderr)
         return 2
     run, extra = COMMANDS[command]
-    from sb3_selfreflect.zoo import register
+    from sb3_selfreflect.experiments.zoo import register
 
     register()
     saved = sys.argv
@@ -170,14 +176,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _own(command: str, argv: list[str]) -> int:
     try:
-        if command == "twin":
-            from envs.nxt_twin import main as twin
-
-            twin(argv)
-        else:
-            from sb3_selfreflect.robot import main as robot
-
-            robot(argv)
+        importlib.import_module(OWN_COMMANDS[command]).main(argv)
     except (ValueError, RuntimeError, TimeoutError, FileNotFoundError, OSError) as error:
         if os.environ.get("SB3_SELFREFLECT_DEBUG"):
             traceback.print_exc()

@@ -1,0 +1,220 @@
+"""
+The paper's experiment (§III) in simulation: goal identification, one exploratory run, fitting the
+deep features, 30 training episodes with self-reflection, 5 cool-down episodes without learning.
+"""
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import yaml
+from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.monitor import Monitor
+
+import envs  # noqa: F401  (registers VisualHoming-v0)
+from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.experiments.report import format_table, stage_summary
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures
+from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
+from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
+
+ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
+
+# The world of the experiment: "home" means near home *and* facing the poster, as the goal views do.
+# No barrier and 0.12 m steps (about the paper's 13 steps home): behind a barrier nothing learns
+# in 30 episodes (docs/PROTOCOL.md). The YAML's VisualHoming-v0 entries use the same world.
+PROTOCOL_WORLD: dict[str, Any] = dict(layout="open", forward_step=0.12, goal_radius=0.4, goal_heading_tolerance=30.0)
+# Where the protocol's SelfReflectAC differs from the constructor's defaults: success is what the
+# agent sees (the visual goal ended the episode), not the simulator's ground truth.
+SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None)
+# The ground truth each episode record keeps from the world's last info.
+GROUND_TRUTH_KEYS: tuple[str, ...] = (
+    "visual_home",
+    "orientation_ok",
+    "deep_nrb",
+    "distance_to_home",
+    "pose",
+    "oracle_steps",
+)
+
+
+def protocol_world(overrides: list[str] | None = None) -> dict[str, Any]:
+    """
+    The protocol's world with ``KEY=VALUE`` overrides from a command line, values read as YAML.
+
+    :param overrides: e.g. ``["layout=block", "forward_step=0.25"]``
+    :return: keyword arguments of ``VisualHoming-v0``
+    """
+    world = dict(PROTOCOL_WORLD)
+    for item in overrides or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"world override {item!r} is not KEY=VALUE (e.g. layout=block)")
+        world[key] = yaml.safe_load(value)
+    return world
+
+
+@dataclass
+class ProtocolConfig:
+    """
+    One run of the protocol.
+
+    :param seed: seeds the world, the exploration, the features and the agent
+    :param algo: ``"selfreflect_ac"``, or ``"a2c"``/``"ppo"`` (SB3, same features and episodes)
+    :param env_kwargs: keyword arguments of ``VisualHoming-v0``
+    :param fit: goal views, exploratory run and feature model
+    :param reward_kwargs: keyword arguments of :class:`VisualReward`
+    :param algo_kwargs: hyperparameters of the algorithm (for SelfReflectAC, on top of
+        :data:`SELFREFLECT_PRESET`)
+    :param actor_step: SelfReflectAC's ``actor_learning_rate`` is ``actor_step`` / mean ‖F‖² of the
+        exploration images (unless ``algo_kwargs`` sets it): the same effective step as
+        ``actor_learning_rate=50`` on one-hot features
+    :param reflection_kwargs: keyword arguments of :class:`SelfReflectionCallback`; ``None``: no
+        reflection (the ablation)
+    :param training_episodes: the paper: 30
+    :param cooldown_episodes: the paper: 5
+    :param max_episode_steps: the paper: 500
+    """
+
+    seed: int = 0
+    algo: str = "selfreflect_ac"
+    env_kwargs: dict[str, Any] = field(default_factory=lambda: dict(PROTOCOL_WORLD))
+    fit: FeatureFit = field(default_factory=FeatureFit)
+    reward_kwargs: dict[str, Any] = field(default_factory=dict)
+    algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    actor_step: float = 50.0
+    reflection_kwargs: dict[str, Any] | None = field(default_factory=dict)
+    training_episodes: int = 30
+    cooldown_episodes: int = 5
+    max_episode_steps: int = 500
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"algo={self.algo!r} is unknown; expected one of {ALGORITHMS}")
+        if self.reflection_kwargs is not None and self.algo != "selfreflect_ac":
+            raise ValueError(f"reflection needs SelfReflectAC; use reflection_kwargs=None with algo={self.algo!r}")
+        for name in ("training_episodes", "max_episode_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+
+
+class EpisodeRecorder(BaseCallback):
+    """Keeps an :class:`EpisodeRecord` with the ground truth of every training episode, and logs it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[EpisodeRecord] = []
+
+    def _on_step(self) -> bool:
+        if self.locals["dones"][0]:
+            info = self.locals["infos"][0]
+            record = EpisodeRecord.from_info(
+                len(self.records),
+                info,
+                truncated=bool(info.get("TimeLimit.truncated", False)),
+                learned=True,
+                end_timestep=self.num_timesteps,
+                keep=GROUND_TRUTH_KEYS,
+            )
+            self.records.append(record)
+            self.logger.record("protocol/steps", float(record.length))
+            self.logger.record("protocol/success", float(record.success))
+            self.logger.record("protocol/deep_nrb", float(record.end_info["deep_nrb"]))
+        return True
+
+
+def make_model(
+    config: ProtocolConfig, env: gym.Env, features: DeepNRBFeatures, tensorboard_log: str | None
+) -> BaseAlgorithm:
+    """The algorithm of ``config`` on ``env``, its step sizes suited to ``features``."""
+    common: dict[str, Any] = dict(seed=config.seed, tensorboard_log=tensorboard_log, verbose=0)
+    if config.algo == "selfreflect_ac":
+        kwargs = {**SELFREFLECT_PRESET, "actor_learning_rate": actor_learning_rate(features, config.actor_step)}
+        return SelfReflectAC("BlendedPolicy", env, **common, **{**kwargs, **config.algo_kwargs})
+    algorithm = {"a2c": A2C, "ppo": PPO}[config.algo]
+    return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)
+
+
+def cooldown(model: BaseAlgorithm, env: gym.Env, episodes: int, first_index: int) -> list[EpisodeRecord]:
+    """The cool-down: ``episodes`` episodes of the greedy policy, with no learning."""
+    records = []
+    for episode in range(episodes):
+        observation, info = env.reset()
+        terminated = truncated = False
+        while not (terminated or truncated):
+            action, _ = model.predict(observation, deterministic=True)
+            observation, _, terminated, truncated, info = env.step(int(action))
+        records.append(
+            EpisodeRecord.from_info(first_index + episode, info, truncated, learned=False, keep=GROUND_TRUTH_KEYS)
+        )
+    return records
+
+
+def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = True) -> dict[str, Any]:
+    """
+    Run the whole protocol and write its results to ``out_dir``: ``episodes.json`` (per-episode
+    records, stage summary, config), ``fig3_steps.png``, ``fig4_parameters.png`` (SelfReflectAC),
+    ``features.npz``, ``model.zip`` and TensorBoard logs under ``tensorboard/``.
+
+    :param config: what to run
+    :param out_dir: folder for the results (created)
+    :param verbose: print the per-episode table and the stage averages
+    :return: the JSON document written to ``episodes.json``
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    world_kwargs = {"terminate_on_success": False, **config.env_kwargs}
+    world = gym.make("VisualHoming-v0", max_episode_steps=config.max_episode_steps, **world_kwargs)
+    world.reset(seed=config.seed)
+    features = fit_features(world.unwrapped, config.fit, config.seed)  # type: ignore[arg-type]
+    features.save(out / "features.npz")
+    prepared = time.perf_counter()
+
+    env = Monitor(VisualGoalWrapper(world, features, config.reward_kwargs))
+    model = make_model(config, env, features, str(out / "tensorboard"))
+    recorder = EpisodeRecorder()
+    callbacks: list[BaseCallback] = [recorder, StopTrainingOnMaxEpisodes(config.training_episodes)]
+    if config.reflection_kwargs is not None:
+        callbacks.append(SelfReflectionCallback(**config.reflection_kwargs))
+    model.learn(
+        config.training_episodes * config.max_episode_steps,
+        callback=callbacks,
+        log_interval=1,
+        tb_log_name=config.algo,
+    )
+    records = recorder.records
+    if isinstance(model, SelfReflectAC):
+        for record, episode in zip(records, model.episode_history):
+            record.decision = episode.decision
+    model.save(out / "model.zip")
+    trained = time.perf_counter()
+    records += cooldown(model, env, config.cooldown_episodes, len(records))
+    env.close()
+
+    stages = stage_summary(records, config.training_episodes)
+    cooled = [r for r in records if not r.learned]
+    result = dict(
+        config=asdict(config),
+        records=[r.to_dict() for r in records],
+        stages=stages,
+        cooldown_success_rate=float(np.mean([r.success for r in cooled])) if cooled else None,
+        feature_model=dict(n_features=features.n_features, reconstruction_error=features.reconstruction_error),
+        seconds=dict(preparation=prepared - started, training=trained - prepared, total=time.perf_counter() - started),
+    )
+    (out / "episodes.json").write_text(json.dumps(result, indent=2))
+    figures.save(
+        figures.steps_figure(records, stages, title=f"{config.algo}, seed {config.seed}"), out / "fig3_steps.png"
+    )
+    if isinstance(model, SelfReflectAC):
+        figures.save(figures.parameters_figure(model.policy), out / "fig4_parameters.png")
+    if verbose:
+        print(format_table(records, stages, result["seconds"]))
+    return result

@@ -1,0 +1,120 @@
+"""
+The paper's feature preparation in a simulated VisualHoming world: goal identification, the
+exploratory run, and fitting :class:`DeepNRBFeatures`; and the wrapper that does it for rl-zoo3.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from envs.actions import exploration_action
+from envs.visual_homing import VisualHomingEnv
+from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
+
+
+@dataclass
+class FeatureFit:
+    """
+    How the feature model is prepared in simulation (the paper's §III, steps 1–3).
+
+    :param n_goal_views: snapshots of home per distance
+    :param goal_view_spread: degrees between the first and the last goal view
+    :param goal_view_distances: metres behind home of each set of goal views
+    :param exploration_images: images of the exploratory run
+    :param exploration_walk: steps of random walk from each place the robot is put down
+    :param feature_kwargs: keyword arguments of :class:`DeepNRBFeatures`
+    """
+
+    n_goal_views: int = 5
+    goal_view_spread: float = 60.0
+    goal_view_distances: tuple[float, ...] = (-0.1, 0.0, 0.15)
+    exploration_images: int = 400
+    exploration_walk: int = 20
+    feature_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("n_goal_views", "exploration_images", "exploration_walk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+
+
+def explore(
+    world: VisualHomingEnv, n_images: int, rng: np.random.Generator, walk: int = 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """
+    The exploratory run: the exploration walk (:func:`envs.actions.exploration_action`), the
+    robot being put down at a random free place every ``walk`` steps, as a person would carry it
+    around so that the images cover the whole arena.
+
+    :param world: the simulated world
+    :param n_images: images to collect
+    :param rng: random generator
+    :param walk: steps between two placements
+    :return: the images, (n_images, H, W, 3) uint8, and the poses they were taken at, (n_images, 3)
+    """
+    half = world.spec_arena.size / 2 - world.robot.spec.radius
+    images: list[np.ndarray] = []
+    poses: list[np.ndarray] = []
+    while len(images) < n_images:
+        x, y, heading = rng.uniform(-half, half), rng.uniform(-half, half), rng.uniform(-np.pi, np.pi)
+        if world.robot.place(x, y, heading):
+            continue
+        image, info = world.reset(options={"pose": (x, y, heading)})
+        images.append(image)
+        poses.append(world.robot.pose.copy())
+        for _ in range(walk - 1):
+            if len(images) == n_images:
+                break
+            before = world.robot.pose.copy()
+            image, _, _, _, info = world.step(exploration_action(rng, bumped=info["collided"]))
+            if not np.array_equal(world.robot.pose, before):  # a blocked step shows nothing new
+                images.append(image)
+                poses.append(world.robot.pose.copy())
+    return np.stack(images), np.stack(poses)
+
+
+def fit_features(world: VisualHomingEnv, fit: FeatureFit, seed: int = 0) -> DeepNRBFeatures:
+    """
+    Goal identification, the exploratory run and the feature model, in the simulated world.
+
+    :param world: the simulated world
+    :param fit: the goal-view, exploration and feature settings
+    :param seed: seeds the exploration and the autoencoder
+    :return: the fitted features
+    """
+    goal_views = world.goal_views(fit.n_goal_views, fit.goal_view_spread, tuple(fit.goal_view_distances))
+    images, _ = explore(world, fit.exploration_images, np.random.default_rng(seed), fit.exploration_walk)
+    return DeepNRBFeatures(**{"seed": seed, **fit.feature_kwargs}).fit(images, goal_views)
+
+
+class SimulatedVisualGoalWrapper(VisualGoalWrapper):
+    """
+    :class:`VisualGoalWrapper` for a simulated VisualHoming world that loads its feature model
+    from ``features``, or first fits it (:func:`fit_features`) and saves it there. For rl-zoo3 YAML
+    (``env_wrapper``), where nothing else would prepare the file.
+
+    :param env: a VisualHoming-v0 environment
+    :param features: path of the ``.npz`` feature model
+    :param reward: keyword arguments of :class:`VisualReward`
+    :param seed: seed of the fitting
+    :param fit_kwargs: fields of :class:`FeatureFit`
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        features: str,
+        reward: dict[str, float] | None = None,
+        seed: int = 0,
+        **fit_kwargs: Any,
+    ) -> None:
+        path = Path(features)
+        if not path.exists():
+            model = fit_features(env.unwrapped, FeatureFit(**fit_kwargs), seed)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            model.save(path)
+        super().__init__(env, str(path), reward)
