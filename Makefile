@@ -1,5 +1,5 @@
 # `make test` builds .venv from nothing (Python >= 3.10), installs the package with every
-# extra, and runs the test suite. TORCH_SPEC pins the CPU build of torch on this machine;
+# extra, and runs the test suite; `make test-fast` skips the tests marked slow. TORCH_SPEC pins the CPU build of torch on this machine;
 # elsewhere override it, e.g. `make test TORCH_SPEC=torch`.
 PYTHON ?= python3
 VENV ?= .venv
@@ -8,13 +8,13 @@ PYTEST_ARGS ?= -n 2
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test lint format demo bench clean
+.PHONY: install test test-fast lint format demo clean
 
 $(STAMP): setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e ".[zoo,robot,test]"
+	$(BIN)/python -m pip install --quiet -e ".[zoo,robot,test,lint]"
 	touch $@
 
 install: $(STAMP)
@@ -22,9 +22,13 @@ install: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest $(PYTEST_ARGS) -m "not slow"
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 format: $(STAMP)
 	$(BIN)/ruff check --fix .

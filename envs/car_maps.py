@@ -35,7 +35,7 @@ class CarMap:
     target: tuple[float, float]
     name: str = "map"
 
-    def wall_boxes(self) -> list[tuple[float, float, float, float]]:
+    def wall_boxes(self) -> list[tuple[float, float, float, float, float]]:
         """:return: every wall, border included, as a box (centre x, centre y, half length, half width, angle)"""
         w, h = self.size
         t = 0.1
@@ -45,7 +45,13 @@ class CarMap:
         for x1, y1, x2, y2, thickness in [*border, *self.walls]:
             length = float(np.hypot(x2 - x1, y2 - y1))
             boxes.append(
-                ((x1 + x2) / 2, (y1 + y2) / 2, length / 2 + thickness / 2, thickness / 2, np.arctan2(y2 - y1, x2 - x1))
+                (
+                    (x1 + x2) / 2,
+                    (y1 + y2) / 2,
+                    length / 2 + thickness / 2,
+                    thickness / 2,
+                    float(np.arctan2(y2 - y1, x2 - x1)),
+                )
             )
         return boxes
 
@@ -101,6 +107,7 @@ def builtin_map(name: str) -> CarMap:
     start, target = (1.0, 3.0, 0.0), (7.0, 3.0)
     if name == "open":
         return CarMap(size, (), (), start, target, name)
+    walls: tuple[tuple[float, float, float, float, float], ...]
     if name == "obstacles":
         walls = ((3.0, 2.2, 3.0, 3.8, 0.15), (5.0, 0.8, 5.0, 2.4, 0.15), (5.0, 3.6, 5.0, 5.2, 0.15))
         sand = (((3.8, 4.2), (4.6, 4.2), (4.6, 5.6), (3.8, 5.6)), ((3.8, 0.4), (4.6, 0.4), (4.6, 1.6), (3.8, 1.6)))
@@ -197,7 +204,8 @@ def _from_dict(data: Any, path: Path) -> CarMap:
         for i, wall in enumerate(data.get("walls") or []):
             if len(wall) not in (4, 5):
                 raise fail(f"wall {i} has {len(wall)} numbers; expected x1, y1, x2, y2[, thickness]")
-            walls.append((*(float(v) for v in wall[:4]), float(wall[4]) if len(wall) == 5 else 0.15))
+            x1, y1, x2, y2 = (float(v) for v in wall[:4])
+            walls.append((x1, y1, x2, y2, float(wall[4]) if len(wall) == 5 else 0.15))
         sand = []
         for i, polygon in enumerate(data.get("sand") or []):
             points = tuple((float(p[0]), float(p[1])) for p in polygon)
@@ -225,8 +233,8 @@ def _load_png(path: Path, sand_colour: tuple[int, int, int], pixels_per_metre: f
     rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)[::-1].astype(int)  # row 0 = y 0
     rows, columns = rgb.shape[:2]
     scale = 1.0 / pixels_per_metre
-    dark = (rgb < 80).all(axis=2)
-    sandy = (np.abs(rgb - np.array(sand_colour)) <= 40).all(axis=2)
+    dark = np.asarray((rgb < 80).all(axis=2))
+    sandy = np.asarray((np.abs(rgb - np.array(sand_colour)) <= 40).all(axis=2))
     marks = {}
     for name, colour in (("start", (0, 255, 0)), ("target", (255, 0, 0))):
         where = np.argwhere((np.abs(rgb - np.array(colour)) <= 30).all(axis=2))
@@ -252,7 +260,7 @@ def _load_png(path: Path, sand_colour: tuple[int, int, int], pixels_per_metre: f
 
 def _row_runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
     """Horizontal runs of True: (row, first column, last column)."""
-    runs = []
+    runs: list[tuple[int, int, int]] = []
     for r, row in enumerate(mask):
         padded = np.concatenate([[False], row, [False]])
         changes = np.flatnonzero(padded[1:] != padded[:-1])

@@ -75,7 +75,8 @@ class LatestFrameGrabber:
         :raises CameraError: none came within ``timeout`` seconds
         """
         with self._new:
-            if not self._new.wait_for(lambda: self._frame is not None and self._stamp > newer_than, timeout):
+            fresh = self._new.wait_for(lambda: self._frame is not None and self._stamp > newer_than, timeout)
+            if not fresh or self._frame is None:
                 age = "never" if self._frame is None else f"{time.monotonic() - self._stamp:.1f} s ago"
                 raise CameraError(f"no fresh frame from {self.url} within {timeout:.1f} s (last frame: {age})")
             return self._frame.copy(), self._stamp

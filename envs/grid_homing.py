@@ -75,9 +75,10 @@ class GridHomingEnv(gym.Env):
         goal_reward: float = 1.0,
         render_mode: str | None = None,
     ) -> None:
-        self.grid = np.array([list(row) for row in layout])
-        if self.grid.ndim != 2 or not set(np.unique(self.grid)) <= set(".#SG"):
+        rows = [list(row) for row in layout]
+        if not rows or len({len(row) for row in rows}) != 1 or not {c for row in rows for c in row} <= set(".#SG"):
             raise ValueError(f"layout must be equal-length rows of '.', '#', 'S', 'G'; got {layout!r}")
+        self.grid = np.array(rows)
         if (self.grid == "S").sum() != 1 or (self.grid == "G").sum() != 1:
             raise ValueError("layout needs exactly one start 'S' and one home 'G'")
         if start_heading not in range(4):
@@ -86,8 +87,8 @@ class GridHomingEnv(gym.Env):
             raise ValueError(f"slip_prob={slip_prob!r} must lie in [0, 1)")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
-        self.start = tuple(int(v) for v in np.argwhere(self.grid == "S")[0])
-        self.goal = tuple(int(v) for v in np.argwhere(self.grid == "G")[0])
+        self.start = self._cell_of("S")
+        self.goal = self._cell_of("G")
         self.start_heading = start_heading
         self.random_start_heading = random_start_heading
         self.slip_prob = slip_prob
@@ -104,6 +105,10 @@ class GridHomingEnv(gym.Env):
         self.oracle_steps = self.shortest_path_length(self.start, start_heading)
         if self.oracle_steps is None:
             raise ValueError("layout: home cannot be reached from the start")
+
+    def _cell_of(self, mark: str) -> tuple[int, int]:
+        row, column = np.argwhere(self.grid == mark)[0]
+        return int(row), int(column)
 
     def _free(self, cell: tuple[int, int]) -> bool:
         rows, columns = self.grid.shape
@@ -137,7 +142,7 @@ class GridHomingEnv(gym.Env):
         return None
 
     def _observation(self) -> np.ndarray:
-        obs = np.zeros(self.observation_space.shape, np.float32)
+        obs = np.zeros(self.grid.size * 4, np.float32)
         obs[(self.position[0] * self.grid.shape[1] + self.position[1]) * 4 + self.heading] = 1.0
         return obs
 

@@ -1,6 +1,7 @@
 """A camera served as an MJPEG stream over HTTP (``multipart/x-mixed-replace``), as a Raspberry Pi serves one."""
 
 import threading
+from functools import partial
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import cv2
@@ -55,7 +56,7 @@ class MJPEGServer:
                 try:
                     while server._running.is_set():
                         with server._changed:
-                            server._changed.wait_for(lambda last=sent: server._fresh(last), 0.5)
+                            server._changed.wait_for(partial(server._fresh, sent), 0.5)
                             if server._sequence == sent or server._jpeg is None:
                                 continue
                             sent, jpeg = server._sequence, server._jpeg

@@ -7,6 +7,7 @@ import contextlib
 import socket
 import struct
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any, TypeVar
 
 import nxt.brick
@@ -129,7 +130,7 @@ class NXTLink:
         """
         for port, power in zip(self.ports, (left, right)):
             self.call(
-                f"setting motor {port.name}", lambda brick, p=port, w=power: self._out_state(brick, p, w, tacho_limit)
+                f"setting motor {port.name}", partial(self._out_state, port=port, power=power, tacho_limit=tacho_limit)
             )
 
     @staticmethod
@@ -157,7 +158,7 @@ class NXTLink:
         """:return: the two wheels' tachometer counts, degrees"""
         counts = []
         for port in self.ports:
-            state = self.call(f"reading motor {port.name}", lambda brick, p=port: brick.get_output_state(p))
+            state = self.call(f"reading motor {port.name}", partial(nxt.brick.Brick.get_output_state, port=port))
             counts.append(int(state[7]))
         return counts[0], counts[1]
 

@@ -86,7 +86,7 @@ class TelegramStream:
             return _FIXED[opcode]
         if opcode in _VARIABLE:
             head, length = _VARIABLE[opcode]
-            return length(buffer) if len(buffer) >= head else None
+            return length(bytes(buffer)) if len(buffer) >= head else None
         raise ProtocolError(f"unknown direct opcode {opcode:#04x}")
 
 

@@ -335,13 +335,13 @@ class NXTRobotVecEnv(VecEnv):
         if self.reset_wait == "touch":
             while not self.link.touch_pressed():
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"nobody pressed the touch sensor within {self.reset_timeout:.0f} s")
+                    raise TimeoutError(f"nobody pressed the touch sensor within {self.reset_timeout:g} s")
                 time.sleep(0.05)
         elif self.reset_wait == "enter":
             print("Put the robot back at the start and press Enter.", flush=True)
             ready, _, _ = select.select([sys.stdin], [], [], self.reset_timeout)
             if not ready:
-                raise TimeoutError(f"nobody pressed Enter within {self.reset_timeout:.0f} s")
+                raise TimeoutError(f"nobody pressed Enter within {self.reset_timeout:g} s")
             sys.stdin.readline()
 
     def _drain_events(self) -> list[str]:

@@ -15,7 +15,6 @@ import threading
 import time
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from envs.mjpeg_server import MJPEGServer
@@ -255,7 +254,8 @@ class DigitalTwin:
 
     Faults for tests: :meth:`drop_link`, :attr:`stalled_replies` and :attr:`stall_seconds`
     (delay the next N replies), :attr:`garbage_replies` (answer the next N requests with junk),
-    :meth:`freeze_camera`, :meth:`kill_camera` / :meth:`start_camera`.
+    :attr:`refuse_connections` (close every new connection at once), :meth:`freeze_camera`,
+    :meth:`kill_camera` / :meth:`start_camera`. :attr:`received` logs every telegram in order.
 
     :param host: address to bind (127.0.0.1: this machine only)
     :param nxt_port: brick port (0: any free one)
@@ -277,13 +277,16 @@ class DigitalTwin:
         seed: int = 0,
     ) -> None:
         self.host, self.time_scale, self.fps = host, time_scale, fps
-        self.world: VisualHomingEnv = gym.make("VisualHoming-v0", **(env_kwargs or {})).unwrapped
+        self.world = VisualHomingEnv(**(env_kwargs or {}))
         self.world.reset(seed=seed)
         self.brick = TwinBrick(self.world)
         self.stall_seconds = 0.0
         self.stalled_replies = 0
         self.garbage_replies = 0
+        self.refuse_connections = False
         self.connections = 0
+        # Every telegram in the order it arrived: (connection number, opcode, body).
+        self.received: list[tuple[int, int, bytes]] = []
         self.protocol_errors: list[str] = []
         self._camera_port = camera_port
         self.camera: MJPEGServer | None = None
@@ -354,12 +357,15 @@ class DigitalTwin:
                 client, _ = self._listener.accept()
             except (TimeoutError, OSError):
                 continue
+            if self.refuse_connections:  # a brick out of reach: the link comes up and dies at once
+                client.close()
+                continue
             client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._client = client
             self.connections += 1
-            self._serve(client)
+            self._serve(client, self.connections)
 
-    def _serve(self, client: socket.socket) -> None:
+    def _serve(self, client: socket.socket, connection: int) -> None:
         stream = TelegramStream()
         client.settimeout(0.2)
         try:
@@ -376,6 +382,7 @@ class DigitalTwin:
                     elif message[0] == CLOSE:
                         return
                     else:
+                        self.received.append((connection, message[1], message[2:]))
                         answer = self.brick.handle(message)
                         if wants_reply(message):
                             self._send_reply(client, answer)

@@ -33,11 +33,11 @@ def circle_hits_rects(points: np.ndarray, rects: np.ndarray, radius: float, half
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     outside = (np.abs(points) > half_size - radius).any(axis=1)
     if len(rects) == 0:
-        return outside
+        return np.asarray(outside)
     nearest_x = np.clip(points[:, None, 0], rects[None, :, 0], rects[None, :, 2])
     nearest_y = np.clip(points[:, None, 1], rects[None, :, 1], rects[None, :, 3])
     gap = np.hypot(points[:, None, 0] - nearest_x, points[:, None, 1] - nearest_y)
-    return outside | (gap < radius).any(axis=1)
+    return np.asarray(outside | (gap < radius).any(axis=1))
 
 
 @dataclass(frozen=True)

@@ -131,7 +131,7 @@ class SonarCarEnv(gym.Env):
         )
         self.action_space = spaces.Discrete(3)
         self.client = direct_client()
-        self.car_map: CarMap | None = None
+        self._built: CarMap | None = None
         if map == "random":
             self._build(random_map(RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed))
         else:
@@ -144,13 +144,13 @@ class SonarCarEnv(gym.Env):
 
     def _build(self, car_map: CarMap) -> None:
         """(Re)create the walls of a map; the sand and the wall contact tests use rasters."""
-        if car_map == self.car_map:
+        if car_map == self._built:
             return
         self.client.resetSimulation()
         for cx, cy, half_length, half_width, angle in car_map.wall_boxes():
             shape = self.client.createCollisionShape(p.GEOM_BOX, halfExtents=[half_length, half_width, 0.3])
             self.client.createMultiBody(0, shape, -1, [cx, cy, 0.3], self.client.getQuaternionFromEuler([0, 0, angle]))
-        self.car_map = car_map
+        self.car_map = self._built = car_map
         self._sand = car_map.raster(walls=False)
         self._wall_contact = car_map.raster(walls=True, inflate=self.car_radius)
 
@@ -159,6 +159,12 @@ class SonarCarEnv(gym.Env):
         return min(max(int(y / GRID), 0), rows - 1), min(max(int(x / GRID), 0), columns - 1)
 
     # --- sensing --------------------------------------------------------------------------------
+
+    def _sonars_here(self) -> list[float]:
+        """The three sonar distances from where the car is."""
+        sonars, _ = self._cast()
+        assert sonars is not None  # only a motion can be cut short
+        return sonars
 
     def _cast(self, motion: tuple[float, float] | None = None) -> tuple[list[float] | None, float]:
         """
@@ -224,8 +230,7 @@ class SonarCarEnv(gym.Env):
         self.target = self.car_map.target
         self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)
         self._trail = [(self.x, self.y)]
-        sonars, _ = self._cast()
-        return self._observation(sonars), self._info(False, False, False)
+        return self._observation(self._sonars_here()), self._info(False, False, False)
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         if not self.action_space.contains(action):
@@ -248,7 +253,7 @@ class SonarCarEnv(gym.Env):
             self.x += motion[0] * fraction
             self.y += motion[1] * fraction
         if sonars is None:
-            sonars, _ = self._cast()
+            sonars = self._sonars_here()
         self._trail.append((self.x, self.y))
         previous, self._distance = self._distance, math.hypot(self.target[0] - self.x, self.target[1] - self.y)
         on_sand = bool(self._sand[self._cell(self.x, self.y)])
@@ -270,8 +275,10 @@ class SonarCarEnv(gym.Env):
         return self._observation(sonars), float(reward), terminated, False, self._info(success, on_sand, touching)
 
     def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
+        return self.top_down() if self.render_mode == "rgb_array" else None
+
+    def top_down(self) -> np.ndarray:
+        """:return: the top-down picture of the world, whatever the ``render_mode``"""
         width, height = self.car_map.size
         canvas = TopDownCanvas((-0.1, -0.1, width + 0.1, height + 0.1), pixels_per_metre=60, background=(60, 60, 60))
         canvas.rect(0, 0, width, height, (235, 235, 228))

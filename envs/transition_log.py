@@ -4,7 +4,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import cv2
 import numpy as np
@@ -23,7 +23,7 @@ class TransitionLog:
         self.folder = Path(folder)
         (self.folder / "images").mkdir(parents=True, exist_ok=True)
         self.episode = 0
-        self._file = None
+        self._file: TextIO | None = None
 
     def start_episode(self, episode: int) -> None:
         """Open the file of episode ``episode`` (1-based)."""
@@ -45,6 +45,8 @@ class TransitionLog:
             name = f"images/e{self.episode:04d}_{record.get('kind', 'x')}_{record.get('step', 0):04d}.jpg"
             cv2.imwrite(str(self.folder / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
             record["image"] = name
+        if self._file is None:
+            raise RuntimeError("TransitionLog.write before start_episode")
         self._file.write(json.dumps(record, default=_plain) + "\n")
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -66,7 +68,7 @@ def _plain(value: Any) -> Any:
 
 def read_log(folder: str | Path) -> list[dict[str, Any]]:
     """:return: every record of a run, episode by episode, in the order written"""
-    records = []
+    records: list[dict[str, Any]] = []
     for path in sorted(Path(folder).glob("episode_*.jsonl")):
         records.extend(json.loads(line) for line in path.read_text().splitlines() if line.strip())
     return records

@@ -129,12 +129,12 @@ class VisualHomingEnv(gym.Env):
         light_diffuse: float = 0.4,
         render_mode: str | None = None,
     ) -> None:
-        for name, value in (("image_width", image_width), ("image_height", image_height)):
-            if not isinstance(value, int | np.integer) or value < 8:
-                raise ValueError(f"{name}={value!r} must be an integer >= 8 pixels")
-        for name, value in (("forward_step", forward_step), ("goal_radius", goal_radius)):
-            if not value > 0:
-                raise ValueError(f"{name}={value!r} must be > 0 metres")
+        for name, pixels in (("image_width", image_width), ("image_height", image_height)):
+            if not isinstance(pixels, int | np.integer) or pixels < 8:
+                raise ValueError(f"{name}={pixels!r} must be an integer >= 8 pixels")
+        for name, metres in (("forward_step", forward_step), ("goal_radius", goal_radius)):
+            if not metres > 0:
+                raise ValueError(f"{name}={metres!r} must be > 0 metres")
         if goal_heading_tolerance is not None and not 0 < goal_heading_tolerance <= 180:
             raise ValueError(f"goal_heading_tolerance={goal_heading_tolerance!r} must lie in (0, 180] degrees")
         if not 0 < turn_angle <= 180:
@@ -164,7 +164,7 @@ class VisualHomingEnv(gym.Env):
         self.step_reward, self.turn_reward, self.bump_reward = step_reward, turn_reward, bump_reward
         self.progress_reward, self.goal_reward = progress_reward, goal_reward
         self.terminate_on_success = terminate_on_success
-        self.lighting = dict(
+        self.lighting: dict[str, Any] = dict(
             light_direction=tuple(light_direction), light_ambient=light_ambient, light_diffuse=light_diffuse
         )
         self.render_mode = render_mode
@@ -240,20 +240,21 @@ class VisualHomingEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if options and "pose" in options:
-            pose = tuple(float(v) for v in options["pose"])
+            x, y, heading = (float(v) for v in options["pose"])
+            pose = (x, y, heading)
             if self.robot.place(*pose):
                 raise ValueError(f"reset pose {pose} touches a wall or the barrier")
         else:
             x, y, heading = self.spec_arena.start
             noise = self.np_random.uniform(-1, 1, 3) * [self.start_noise, self.start_noise, self.start_heading_noise]
-            pose = (x + noise[0], y + noise[1], heading + noise[2])
+            pose = (x + float(noise[0]), y + float(noise[1]), heading + float(noise[2]))
             self.robot.place(*pose)
         self.robot.tacho[:] = 0.0
         self.oracle_actions = shortest_actions(
             self.spec_arena, pose, self.motion, self.robot.spec.radius, self.goal_radius, self.goal_heading_tolerance
         )
         self._distance = self.geodesic(pose[:2])
-        self._path = [pose[:2]]
+        self._path = [(pose[0], pose[1])]
         return self.camera(), self._ground_truth(False)
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -279,24 +280,26 @@ class VisualHomingEnv(gym.Env):
         return self.camera(), float(reward), terminated, False, info
 
     def render(self) -> np.ndarray | None:
-        if self.render_mode != "rgb_array":
-            return None
+        return self.top_down() if self.render_mode == "rgb_array" else None
+
+    def top_down(self) -> np.ndarray:
+        """:return: the top-down picture of the world, whatever the ``render_mode``"""
         spec = self.spec_arena
         half = spec.size / 2 + 0.06
         canvas = TopDownCanvas((-half, -half, half, half), pixels_per_metre=160)
         canvas.rect(-spec.size / 2, -spec.size / 2, spec.size / 2, spec.size / 2, (190, 185, 170))
         for index, block in enumerate(spec.blocks):
-            colour = tuple(int(255 * c) for c in block.rgba[:3])
+            red, green, blue = (int(255 * c) for c in block.rgba[:3])
             x, y = block.center
             hx, hy = block.half
-            canvas.rect(x - hx, y - hy, x + hx, y + hy, colour)
+            canvas.rect(x - hx, y - hy, x + hx, y + hy, (red, green, blue))
             if index in spec.barriers:
                 canvas.rect(x - hx, y - hy, x + hx, y + hy, (60, 60, 60), thickness=2)
         canvas.circle(spec.home[:2], self.goal_radius, (40, 160, 60), thickness=2)
         canvas.circle(spec.home[:2], 0.03, (40, 160, 60))
         canvas.path(self._path, (30, 90, 200))
         half_width = self.robot.spec.track / 2 + 0.01
-        canvas.robot(self.robot.pose, self.robot.spec.chassis_half[0], half_width, (240, 140, 30))
+        canvas.robot(self.robot.pose.tolist(), self.robot.spec.chassis_half[0], half_width, (240, 140, 30))
         return canvas.image
 
     def close(self) -> None:

@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
+from envs.visual_homing import VisualHomingEnv
 
 
 def enlarge(image: np.ndarray, factor: int = 2) -> np.ndarray:
@@ -26,19 +27,26 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    noise_free = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
-    env = gym.make("VisualHoming-v0", layout=args.layout, render_mode="rgb_array", **noise_free)
+    env = gym.make(
+        "VisualHoming-v0",
+        layout=args.layout,
+        distance_noise=0.0,
+        turn_noise=0.0,
+        drift_noise=0.0,
+    )
+    world = env.unwrapped
+    assert isinstance(world, VisualHomingEnv)
     obs, info = env.reset(seed=args.seed)
     frames = [obs]
-    for action in env.unwrapped.oracle_actions:
+    for action in world.oracle_actions or []:
         obs, _, terminated, _, info = env.step(action)
         frames.append(obs)
     picks = [frames[i] for i in np.linspace(0, len(frames) - 1, 4).round().astype(int)]
-    goal_views = list(env.unwrapped.goal_views(3))
+    goal_views = list(world.goal_views(3))
     sheet = np.vstack([np.hstack([enlarge(f) for f in picks[:3]]), np.hstack([enlarge(g) for g in goal_views])])
     files = {
         f"visual_homing_{args.layout}_camera.png": sheet,
-        f"visual_homing_{args.layout}_topdown.png": env.render(),
+        f"visual_homing_{args.layout}_topdown.png": world.top_down(),
     }
     for name, image in files.items():
         cv2.imwrite(str(args.out / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))

@@ -72,22 +72,27 @@ def reference_episode(
     beta_rule: str,
     lambda_max: float,
     winner: bool,
+    actions: list[int] | None = None,
 ) -> list[dict[str, Any]]:
     """
-    The paper's online learning (DESIGN §4) in float64 numpy, with the closed-form gradients
-    ∂V/∂w(i) = V(1−V) Q(i) and ∂V/∂θ(i,k) = V(1−V) w(i) Q(i)(1−Q(i)) F(k). Greedy actions.
+    The paper's online learning (docs/ALGORITHM.md) in float64 numpy, with the closed-form gradients
+    ∂V/∂w(i) = V(1−V) Q(i) and ∂V/∂θ(i,k) = V(1−V) w(i) Q(i)(1−Q(i)) F(k). One episode, from
+    zero traces.
 
-    :return: one record per step: action, δ, traces, parameters after the update
+    :param actions: the actions taken (exploration); ``None``: greedy
+    :return: one record per step: action, δ, traces, parameters after the update, and the
+        learning traces L_w, L_θ (sums of the updates so far)
     """
     theta, w = theta.astype(np.float64).copy(), w.astype(np.float64).copy()
     e_w, e_t = np.zeros_like(w), np.zeros_like(theta)
+    learned_w, learned_t = np.zeros_like(w), np.zeros_like(theta)
     memory = {"w": (np.zeros(w.size), np.zeros(w.size)), "t": (np.zeros(theta.size), np.zeros(theta.size))}
     records = []
     for t, reward in enumerate(rewards):
         f = features[t].astype(np.float64)
         q = sigmoid(theta @ f)
         v = sigmoid(w @ q)
-        action = int(np.argmax(q))
+        action = int(np.argmax(q)) if actions is None else actions[t]
         grad_w = v * (1 - v) * q
         grad_t = (v * (1 - v) * w * q * (1 - q))[:, None] * f[None, :]
         if winner:
@@ -116,6 +121,8 @@ def reference_episode(
                 memory[key] = (g, -g + beta * p_prev)
             trace *= decay
             trace += grad
+        learned_w = learned_w + alpha_w * delta * e_w
+        learned_t = learned_t + alpha_theta * delta * e_t
         w = w + alpha_w * delta * e_w
         theta = theta + alpha_theta * delta * e_t
         records.append(
@@ -128,6 +135,8 @@ def reference_episode(
                 theta=theta.copy(),
                 lambda_critic=lambdas["w"],
                 lambda_actor=lambdas["t"],
+                learned_w=learned_w.copy(),
+                learned_theta=learned_t.copy(),
             )
         )
     return records

@@ -8,6 +8,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.mark.parametrize("with_reflection", [False, True])
 def test_greedy_policy_reaches_home_after_5000_steps(with_reflection: bool) -> None:

@@ -35,6 +35,9 @@ class Recorder(BaseCallback):
                 theta=policy.actor_layer().weight.detach().numpy().copy(),
                 lambda_critic=self.model.critic_trace.lambda_t,
                 lambda_actor=self.model.actor_trace.lambda_t,
+                learned_w=self.model.critic_learning_trace.numpy().copy(),
+                learned_theta=self.model.actor_learning_trace.numpy().reshape(A, K).copy(),
+                exploration_rate=self.model.exploration_rate,
             )
         )
         return True
@@ -164,6 +167,77 @@ def test_episode_matches_numpy_reference(mode: str, beta_rule: str, truncate: bo
         # The first step of an episode has no previous gradient: β = 0, so λ = 0; later ones move.
         assert lambdas[0] == 0.0
         assert any(0.0 < lam <= 0.95 for lam in lambdas[1:])
+
+
+REFERENCE = dict(gamma=0.9, alpha_w=0.7, alpha_theta=3.0, lam=0.8, lambda_max=0.95)
+COMPARED = ("delta", "e_w", "e_theta", "w", "theta", "learned_w", "learned_theta")
+
+
+def initial_parameters(model: SelfReflectAC) -> tuple[np.ndarray, np.ndarray]:
+    theta = model.policy.actor_layer().weight.detach().numpy().copy()
+    return theta, model.policy.critic_net.weight.detach().numpy().ravel().copy()
+
+
+def assert_steps_match(got: list[dict], want: list[dict]) -> None:
+    assert len(got) == len(want)
+    for step, (g, w) in enumerate(zip(got, want)):
+        assert g["action"] == w["action"], step
+        for key in COMPARED:
+            np.testing.assert_allclose(g[key], w[key], rtol=2e-4, atol=1e-6, err_msg=f"step {step}: {key}")
+
+
+@pytest.mark.parametrize("mode", ["accumulating", "conjugate"])
+def test_traces_and_learning_traces_restart_from_zero_each_episode(mode: str) -> None:
+    features, rewards = scripted_episode(seed=11)
+    env = ScriptedFeatureEnv(features, rewards)  # every reset replays the same episode
+    model = make_model(env, trace_mode=mode, lambda_max=0.95, actor_update="all")
+    theta, w = initial_parameters(model)
+    recorder = Recorder()
+    model.learn(2 * len(rewards), callback=recorder)
+    expected = []
+    for _ in range(2):  # the second episode starts from the first one's parameters, with zero traces
+        episode = reference_episode(
+            theta, w, features, rewards, False, **REFERENCE, mode=mode, beta_rule="PR", winner=False
+        )
+        expected += episode
+        theta, w = episode[-1]["theta"], episode[-1]["w"]
+    assert_steps_match(recorder.steps, expected)
+
+
+def test_an_exploring_actor_learns_through_the_action_it_took() -> None:
+    features, rewards = scripted_episode(seed=2)
+    env = ScriptedFeatureEnv(features, rewards)
+    model = make_model(
+        env, exploration_initial_eps=1.0, exploration_final_eps=1.0, lambda_max=0.95, actor_update="winner", seed=4
+    )
+    theta, w = initial_parameters(model)
+    recorder = Recorder()
+    model.learn(len(rewards), callback=recorder)
+    taken = [step["action"] for step in recorder.steps]
+    greedy = reference_episode(
+        theta, w, features, rewards, False, **REFERENCE, mode="conjugate", beta_rule="PR", winner=True
+    )
+    assert taken != [step["action"] for step in greedy], "the seed must make exploration pick another action"
+    expected = reference_episode(
+        theta, w, features, rewards, False, **REFERENCE, mode="conjugate", beta_rule="PR", winner=True, actions=taken
+    )
+    assert_steps_match(recorder.steps, expected)
+
+
+def test_exploration_rate_follows_its_linear_schedule() -> None:
+    features, rewards = scripted_episode(seed=1)
+    model = make_model(
+        ScriptedFeatureEnv(features, rewards),
+        exploration_initial_eps=0.6,
+        exploration_final_eps=0.1,
+        exploration_fraction=0.5,
+    )
+    recorder = Recorder()
+    total = 20
+    model.learn(total, callback=recorder)
+    # Step t (0-based) acts with ε = 0.6 − 0.5 · min(1, (t / total) / 0.5).
+    expected = [0.6 - 0.5 * min(1.0, t / total / 0.5) for t in range(total)]
+    np.testing.assert_allclose([step["exploration_rate"] for step in recorder.steps], expected, atol=1e-12)
 
 
 @pytest.mark.parametrize("rule", ["PR", "FR", "HS"])

@@ -67,6 +67,7 @@ def test_the_brick_answers_any_parsed_telegram_without_crashing(brick, telegram:
     assert answer[0] == 0x02 and answer[1] == telegram[1] and len(answer) >= 3
 
 
+@pytest.mark.slow
 def test_server_drops_a_garbage_client_and_serves_the_next() -> None:
     twin = DigitalTwin(nxt_port=0, camera_port=0).start()
     try:

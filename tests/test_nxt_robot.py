@@ -3,6 +3,7 @@
 import os
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -29,6 +30,8 @@ from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
 SCALE = 4.0  # the twin runs four times faster than real time
+SET_OUT_STATE, GET_IN_VALS = 0x04, 0x07  # direct-command opcodes
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture
@@ -56,6 +59,27 @@ def transitions(tmp_path) -> list[dict]:
     return [r for r in read_log(tmp_path / "log") if r["kind"] == "transition"]
 
 
+def eventually(condition, timeout: float = 5.0) -> bool:
+    """Poll ``condition`` until it holds or ``timeout`` seconds pass (no fixed sleeps)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def telegrams(twin: DigitalTwin, since: int = 0) -> list[tuple[int, int, int | None]]:
+    """(connection, opcode, motor power of a SET_OUT_STATE) of every telegram the twin got since ``since``."""
+    return [
+        (connection, opcode, struct.unpack("<b", body[1:2])[0] if opcode == SET_OUT_STATE else None)
+        for connection, opcode, body in twin.received[since:]
+    ]
+
+
+STOP = [(SET_OUT_STATE, 0), (SET_OUT_STATE, 0)]  # both wheels braked
+
+
 def test_nxt_python_client_drives_the_twin(twin) -> None:
     brick = nxt.locator.find(backends=["socket"], config=None, server_host="127.0.0.1", server_port=twin.nxt_port)
     assert brick.get_battery_level() == 7900 and brick.get_device_info()[0] == "TWIN"
@@ -63,10 +87,9 @@ def test_nxt_python_client_drives_the_twin(twin) -> None:
     start = twin.world.robot.pose.copy()
     left.run(80)
     right.run(80)
-    time.sleep(0.3)
+    assert eventually(lambda: min(left.get_tacho().tacho_count, right.get_tacho().tacho_count) > 100)
     left.brake()
     right.brake()
-    assert left.get_tacho().tacho_count > 100 and right.get_tacho().tacho_count > 100
     assert np.hypot(*(twin.world.robot.pose[:2] - start[:2])) > 0.05, "the wheels moved the robot"
     touch = brick.get_sensor(nxt.sensor.Port.S1, nxt.sensor.generic.Touch)
     assert touch.is_pressed() is False
@@ -82,7 +105,7 @@ def test_nxt_python_client_drives_the_twin(twin) -> None:
 def test_link_commands_ask_for_replies_and_tachos_come_back(twin) -> None:
     link = link_to(twin)
     link.set_powers(50, -50)
-    time.sleep(0.2)
+    assert eventually(lambda: link.tacho()[0] > 20)
     link.stop()
     left, right = link.tacho()
     assert right < -20 < 20 < left, "a spin: the wheels turn opposite ways"
@@ -153,6 +176,45 @@ def test_dropped_link_truncates_the_step_and_stops_the_motors(twin, tmp_path) ->
     assert [r["step"] for r in transitions(tmp_path)] == [1, 2, 1]
 
 
+def test_after_a_dropped_link_the_first_command_is_the_stop(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    env.step(np.array([0]))
+    twin.drop_link()
+    dropped, since = twin.connections, len(twin.received)
+    env.step(np.array([0]))
+    on_new_link = [(opcode, power) for connection, opcode, power in telegrams(twin, since) if connection > dropped]
+    assert on_new_link[:2] == STOP, on_new_link[:4]
+    env.close()
+
+
+def test_a_failed_reconnect_is_one_clear_error_and_is_logged(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path)
+    env.reset()
+    env.step(np.array([0]))
+    twin.refuse_connections = True
+    twin.drop_link()
+    with pytest.raises(RobotLinkError, match="the motors may still run: check the robot"):
+        env.step(np.array([0]))
+    log = read_log(tmp_path / "log")
+    assert log[-1]["kind"] == "event" and log[-1]["what"] == "emergency stop"
+    assert any("emergency stop failed" in event for event in log[-1]["link_events"])
+    env.close()
+
+
+def test_reset_timeout_stops_the_motors_first_and_names_the_wait(twin, tmp_path) -> None:
+    twin.brick.auto_reset = False  # nobody comes to press the touch sensor
+    env = robot(twin, tmp_path, reset_timeout=0.5)
+    with pytest.raises(TimeoutError, match=r"touch sensor within 0\.5 s"):
+        env.reset()
+    got = [(opcode, power) for _, opcode, power in telegrams(twin)]
+    polls = [i for i, (opcode, _) in enumerate(got) if opcode == GET_IN_VALS]
+    assert polls and got[polls[-1] + 1 :] == STOP, got[-4:]
+    log = read_log(tmp_path / "log")
+    assert [r["kind"] for r in log] == ["event"] and "TimeoutError" in log[0]["error"]
+    env.close()
+
+
 def test_stalled_replies_time_out_reconnect_and_stop(twin, tmp_path) -> None:
     env = robot(twin, tmp_path)
     env.reset()
@@ -213,6 +275,9 @@ def test_ctrl_c_mid_episode_stops_the_motors_and_keeps_the_log(twin, tmp_path) -
         for _ in range(50):
             env.step(np.array([0]))
     assert motors_stopped(twin)
+    got = [(opcode, power) for _, opcode, power in telegrams(twin)]
+    last_drive = max(i for i, (opcode, power) in enumerate(got) if opcode == SET_OUT_STATE and power)
+    assert got[last_drive + 1 : last_drive + 3] == [(SET_OUT_STATE, 0)] * 2, "the brake comes first"
     log = read_log(tmp_path / "log")
     assert log[-1]["kind"] == "event" and "KeyboardInterrupt" in log[-1]["error"]
     assert [r["step"] for r in log if r["kind"] == "transition"] == list(range(1, len(transitions(tmp_path)) + 1))

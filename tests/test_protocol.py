@@ -22,6 +22,7 @@ SHORT = dict(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["selfreflect_ac", "a2c"])
 def test_protocol_writes_records_stages_figures_and_logs(tmp_path, algo: str) -> None:
     reflection = {} if algo == "selfreflect_ac" else None
@@ -52,6 +53,7 @@ def test_stage_summary_follows_the_papers_split() -> None:
     assert [s["success_rate"] for s in stages] == [4 / 9, 11 / 21, 0.4]
 
 
+@pytest.mark.slow
 def test_reproduce_paper_script_flags(tmp_path) -> None:
     with pytest.raises(ValueError, match="algo='sac'"):
         ProtocolConfig(algo="sac")

@@ -4,7 +4,10 @@ import os
 import re
 from pathlib import Path
 
+import pytest
+
 README = Path(__file__).resolve().parents[1] / "README.md"
+pytestmark = pytest.mark.slow
 
 
 def test_readme_quick_start_runs(tmp_path, monkeypatch) -> None:

@@ -24,6 +24,31 @@ def decide(rule: PaperRule, lengths: list[int], failed: tuple[int, ...] = ()) ->
     return [rule(episode, episodes[:i]) for i, episode in enumerate(episodes)]
 
 
+def decide_and_record(rule: PaperRule, lengths: list[int], failed: tuple[int, ...] = ()) -> list:
+    """As the callback does: each decision is written into the history the next decision sees."""
+    episodes = history(lengths, failed)
+    for i, episode in enumerate(episodes):
+        episode.decision = rule(episode, episodes[:i])
+    return [episode.decision for episode in episodes]
+
+
+def test_ties_with_the_second_shortest_reflect_and_with_the_longest_rewind() -> None:
+    rule = PaperRule(rewind_after=2)
+    # 60 ties the second-smallest of (50, 60, 90): reflect.
+    assert decide(rule, [50, 60, 90, 60]) == [None, None, "rewind", "reflect"]
+    # 60 ties the longest of (50, 60, 55) and is above the second-smallest 55: rewind.
+    assert decide(rule, [50, 60, 55, 60]) == [None, None, "reflect", "rewind"]
+
+
+def test_consecutive_rewinds_are_limited_by_the_recorded_decisions() -> None:
+    growing = [100, 200, 300, 400, 500, 600, 700]
+    assert decide_and_record(PaperRule(rewind_after=3), growing) == [None] * 3 + ["rewind", None, "rewind", None]
+    two = PaperRule(rewind_after=3, max_consecutive_rewinds=2)
+    assert decide_and_record(two, growing) == [None] * 3 + ["rewind", "rewind", None, "rewind"]
+    unlimited = PaperRule(rewind_after=3, max_consecutive_rewinds=None)
+    assert decide_and_record(unlimited, growing) == [None] * 3 + ["rewind"] * 4
+
+
 def test_paper_rule_on_a_scripted_sequence() -> None:
     lengths = [80, 60, 70, 55, 90, 500, 40, 58, 95, 45]
     # 70 <= 2nd-smallest(60, 80); 55 <= 70; 90 is the longest after 4 episodes; 500 failed;

@@ -73,6 +73,18 @@ def test_sonars_read_the_true_distances() -> None:
     assert obs[3] == pytest.approx(-0.5 + math.atan2(0, 3.0) / math.pi, abs=1e-6)  # target 90° to the right
 
 
+def test_left_and_right_sonars_see_their_own_side() -> None:
+    # A wall along y = 5.2 (face at 5.15) above the car only; the car at y = 4.5 heads east.
+    env = scripted(walls=[(0.0, 5.2, 8.0, 5.2, 0.1)], start=(1.0, 4.5, 0.0), target=(7.0, 5.0), sonar_range=4.0)
+    obs, _ = env.reset(seed=0)
+    front, left, right, angle = obs * [4, 4, 4, math.pi]
+    assert left == pytest.approx(0.65 / math.sin(math.pi / 4), abs=1e-3)  # up-left ray meets the wall
+    assert right == 4.0 and front == 4.0  # the border below (4.5 / sin 45° = 6.4 m) and ahead: out of range
+    assert angle == pytest.approx(math.atan2(0.5, 6.0), abs=1e-6) and angle > 0  # target to the left
+    obs, *_ = env.step(1)  # +20°: a left turn brings the left ray closer to the wall
+    assert env.heading == pytest.approx(math.radians(20)) and obs[1] * 4 < left
+
+
 @pytest.mark.parametrize("speed", [0.1, 0.5, 3.0])
 def test_driving_straight_into_a_wall_never_passes_it(speed: float) -> None:
     env = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], speed=speed, wall_mode="block")

@@ -12,7 +12,7 @@ from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.patch_autoencoder import PatchAutoencoder, sample_patches
 from sb3_selfreflect.vision.simulated import explore
-from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper, VisualReward
+from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualGoalWrapper, VisualReward
 
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 
@@ -180,6 +180,27 @@ def test_visual_reward_rule() -> None:
     assert rule(0.98, 0.9, FORWARD, None, bumped=False) == (pytest.approx(1.09), True)
     with pytest.raises(ValueError, match="approach_threshold"):
         VisualReward(approach_threshold=0.99, goal_threshold=0.97)
+
+
+def test_visual_reward_with_other_thresholds() -> None:
+    rule = VisualReward(goal_threshold=0.9, approach_threshold=0.5, step_reward=0.07, approach_reward=0.02)
+    assert rule(0.6, 0.55, FORWARD, None, bumped=False) == (pytest.approx(0.09), False)  # approaching above 0.5
+    assert rule(0.45, 0.4, FORWARD, None, bumped=False) == (pytest.approx(0.07), False)  # rising below 0.5
+    assert rule(0.9, 0.85, FORWARD, None, bumped=False) == (pytest.approx(1.09), True)  # home at 0.9, not 0.97
+    assert rule(0.89, 0.85, FORWARD, None, bumped=False)[1] is False
+
+
+def test_visual_goal_uses_its_own_thresholds(model, exploration) -> None:
+    nrbs = model.deep_nrb(exploration)
+    image, nrb = exploration[np.argmin(np.abs(nrbs - 0.6))], float(nrbs[np.argmin(np.abs(nrbs - 0.6))])
+    below = VisualReward(goal_threshold=nrb - 0.01, approach_threshold=0.1)
+    goal = VisualGoal(model, below)
+    assert goal.reset(image)[1]["visual_home"]
+    _, reward, home, info = goal.step(image, FORWARD, bumped=False)
+    assert home and info["visual_home"] and reward == pytest.approx(below.step_reward + below.goal_reward)
+    goal = VisualGoal(model, VisualReward(goal_threshold=nrb + 0.01, approach_threshold=0.1))
+    assert not goal.reset(image)[1]["visual_home"]
+    assert not goal.step(image, FORWARD, bumped=False)[2]
 
 
 def test_wrapper_spaces_checkers_and_ground_truth(world, model) -> None:

@@ -14,6 +14,7 @@ from tensorboard.backend.event_processing.event_file_loader import EventFileLoad
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "zoo_configs"
+pytestmark = pytest.mark.slow
 # The console script pip installed beside this interpreter: `make test` runs the venv's python
 # without activating the venv, so the script need not be on PATH.
 CLI = str(Path(sys.executable).with_name("sb3-selfreflect"))

@@ -11,6 +11,7 @@ import argparse
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 from sb3_selfreflect.experiments.protocol import ALGORITHMS, ProtocolConfig, protocol_world, run_protocol
 
@@ -32,7 +33,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> None:
     """Run one seed of the protocol and say where its files are."""
     args = parser().parse_args(argv)
-    reflection = None if args.no_reflection or args.algo != "selfreflect_ac" else {}
+    reflection: dict[str, Any] | None = None if args.no_reflection or args.algo != "selfreflect_ac" else {}
     world = protocol_world(args.world)
     config = ProtocolConfig(seed=args.seed, algo=args.algo, env_kwargs=world, reflection_kwargs=reflection)
     out = args.out / f"seed_{args.seed}"

@@ -18,6 +18,7 @@ from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEp
 from stable_baselines3.common.monitor import Monitor
 
 import envs  # noqa: F401  (registers VisualHoming-v0)
+from envs.visual_homing import VisualHomingEnv
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures
@@ -174,7 +175,8 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     world_kwargs = {"terminate_on_success": False, **config.env_kwargs}
     world = gym.make("VisualHoming-v0", max_episode_steps=config.max_episode_steps, **world_kwargs)
     world.reset(seed=config.seed)
-    features = fit_features(world.unwrapped, config.fit, config.seed)  # type: ignore[arg-type]
+    assert isinstance(world.unwrapped, VisualHomingEnv)
+    features = fit_features(world.unwrapped, config.fit, config.seed)
     features.save(out / "features.npz")
     prepared = time.perf_counter()
 
@@ -201,13 +203,14 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
 
     stages = stage_summary(records, config.training_episodes)
     cooled = [r for r in records if not r.learned]
+    seconds = dict(preparation=prepared - started, training=trained - prepared, total=time.perf_counter() - started)
     result = dict(
         config=asdict(config),
         records=[r.to_dict() for r in records],
         stages=stages,
         cooldown_success_rate=float(np.mean([r.success for r in cooled])) if cooled else None,
         feature_model=dict(n_features=features.n_features, reconstruction_error=features.reconstruction_error),
-        seconds=dict(preparation=prepared - started, training=trained - prepared, total=time.perf_counter() - started),
+        seconds=seconds,
     )
     (out / "episodes.json").write_text(json.dumps(result, indent=2))
     figures.save(
@@ -216,5 +219,5 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     if isinstance(model, SelfReflectAC):
         figures.save(figures.parameters_figure(model.policy), out / "fig4_parameters.png")
     if verbose:
-        print(format_table(records, stages, result["seconds"]))
+        print(format_table(records, stages, seconds))
     return result

@@ -44,7 +44,7 @@ def sample_selfreflect_ac_params(
     :param additional_args: unused
     :return: hyperparameters for the constructor
     """
-    sampled = {
+    sampled: dict[str, Any] = {
         "learning_rate": trial.suggest_float("learning_rate", 0.01, 2.0, log=True),
         "actor_learning_rate": trial.suggest_float("actor_learning_rate", 0.01, 200.0, log=True),
         "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.01, 0.2, log=True),
@@ -58,14 +58,14 @@ def sample_selfreflect_ac_params(
     return convert_selfreflect_ac_params(sampled)
 
 
-def convert_selfreflect_ac_params(sampled: dict[str, Any]) -> dict[str, Any]:
+def convert_selfreflect_ac_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     Sampled values → constructor hyperparameters (what ``--trial-id`` loads from a study).
 
-    :param sampled: the trial's parameters
+    :param sampled_params: the trial's parameters
     :return: hyperparameters
     """
-    params = dict(sampled)
+    params = dict(sampled_params)
     params["gamma"] = 1 - params.pop("one_minus_gamma")
     return params
 
@@ -73,7 +73,7 @@ def convert_selfreflect_ac_params(sampled: dict[str, Any]) -> dict[str, Any]:
 class ExperimentManager(exp_manager.ExperimentManager):
     """rl-zoo3's experiment manager, with the YAML's ``env_kwargs`` given to the evaluation env too."""
 
-    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):  # type: ignore[override]
+    def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):
         result = super()._preprocess_hyperparams(hyperparams)
         # rl-zoo3 bound eval_env_kwargs to the (empty) command-line env_kwargs before reading the YAML.
         if self._eval_env_kwargs_args is None:
@@ -84,13 +84,11 @@ class ExperimentManager(exp_manager.ExperimentManager):
 _stock_create_test_env = utils.create_test_env
 
 
-def create_test_env(
-    *args: Any, hyperparams: dict[str, Any] | None = None, env_kwargs: dict[str, Any] | None = None, **kwargs: Any
-):
+def create_test_env(*args: Any, **kwargs: Any):
     """rl-zoo3's ``create_test_env``, with the saved config's ``env_kwargs`` under the given ones."""
-    hyperparams = dict(hyperparams or {})
-    merged = {**(hyperparams.pop("env_kwargs", None) or {}), **(env_kwargs or {})}
-    return _stock_create_test_env(*args, hyperparams=hyperparams, env_kwargs=merged, **kwargs)
+    hyperparams = kwargs["hyperparams"] = dict(kwargs.get("hyperparams") or {})
+    kwargs["env_kwargs"] = {**(hyperparams.pop("env_kwargs", None) or {}), **(kwargs.get("env_kwargs") or {})}
+    return _stock_create_test_env(*args, **kwargs)
 
 
 def register() -> None:
@@ -100,6 +98,6 @@ def register() -> None:
     utils.ALGOS[ALGO_ID] = SelfReflectAC
     hyperparams_opt.HYPERPARAMS_SAMPLER[ALGO_ID] = sample_selfreflect_ac_params
     hyperparams_opt.HYPERPARAMS_CONVERTER[ALGO_ID] = convert_selfreflect_ac_params
-    rl_zoo3.train.ExperimentManager = ExperimentManager
+    rl_zoo3.train.ExperimentManager = ExperimentManager  # type: ignore[misc]  # rl-zoo3 has no hook for it
     # record_video runs as a fresh __main__ and imports create_test_env from rl_zoo3.utils.
     utils.create_test_env = create_test_env

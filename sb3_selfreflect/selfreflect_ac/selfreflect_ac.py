@@ -2,7 +2,7 @@
 
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
@@ -25,7 +25,7 @@ ActorUpdate = Literal["winner", "all"]
 ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
 
 
-def _flat(tensors: list[th.Tensor] | tuple[th.Tensor, ...]) -> th.Tensor:
+def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
     return th.cat([t.reshape(-1) for t in tensors])
 
 
@@ -111,7 +111,7 @@ class SelfReflectAC(BaseAlgorithm):
         super().__init__(
             policy,
             env,
-            learning_rate=learning_rate,
+            learning_rate=learning_rate,  # type: ignore[arg-type]  # a "lin_<x>" string is parsed in _setup_model
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -182,18 +182,18 @@ class SelfReflectAC(BaseAlgorithm):
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
         self.set_random_seed(self.seed)
-        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
-        self.policy = self.policy.to(self.device)
+        policy_class = self.policy_class
+        if not (isinstance(policy_class, type) and issubclass(policy_class, BlendedPolicy)):
+            raise TypeError(f"SelfReflectAC needs a BlendedPolicy (or a subclass), got {policy_class!r}")
+        self.policy = policy_class(self.observation_space, self.action_space, **self.policy_kwargs).to(self.device)
         self._critic_params = self.policy.critic_parameters()
         self._actor_params = self.policy.actor_parameters()
         n_critic = sum(p.numel() for p in self._critic_params)
         n_actor = sum(p.numel() for p in self._actor_params)
         actor_lambda = self.trace_lambda if self.actor_trace_lambda is None else self.actor_trace_lambda
-        trace_options = dict(mode=self.trace_mode, beta_rule=self.beta_rule, lambda_max=self.lambda_max)
-        self.critic_trace = EligibilityTrace(
-            n_critic, self.gamma, self.trace_lambda, device=self.device, **trace_options
-        )
-        self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, device=self.device, **trace_options)
+        options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device)
+        self.critic_trace = EligibilityTrace(n_critic, self.gamma, self.trace_lambda, *options)
+        self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
 
@@ -237,8 +237,10 @@ class SelfReflectAC(BaseAlgorithm):
                 actions = np.where(explore, self._rng.integers(n_actions, size=len(actions)), actions)
         return actions, state
 
-    def _obs_tensor(self, observation: np.ndarray) -> th.Tensor:
-        return self.policy.obs_to_tensor(observation)[0]
+    def _obs_tensor(self, observation: Any) -> th.Tensor:
+        tensor = self.policy.obs_to_tensor(observation)[0]
+        assert isinstance(tensor, th.Tensor)  # BlendedPolicy takes Box observations only
+        return tensor
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -313,7 +315,7 @@ class SelfReflectAC(BaseAlgorithm):
         self._update_info_buffer(infos, dones)
         if done:
             self._end_episode(info, truncated, learning)
-        self._last_obs = new_obs
+        self._last_obs = new_obs  # type: ignore[assignment]
         self._last_episode_starts = dones
 
         callback.update_locals(locals())
@@ -368,7 +370,7 @@ class SelfReflectAC(BaseAlgorithm):
         for param, chunk in _unflat(params, flat_values):
             param.data.copy_(chunk)
 
-    def _check_finite(self, reward: float, observation: np.ndarray, terminal_observation: Any) -> None:
+    def _check_finite(self, reward: float, observation: Any, terminal_observation: Any) -> None:
         if not np.isfinite(reward):
             raise ValueError(f"non-finite reward {reward} at step {self.num_timesteps} (episode {self._episode_num})")
         for name, obs in (("observation", observation), ("terminal observation", terminal_observation)):

@@ -97,15 +97,11 @@ class DeepNRBFeatures:
             epochs=epochs,
             seed=seed,
         )
-        self.mean: np.ndarray | None = None
-        self.std: np.ndarray | None = None
-        self.filters: np.ndarray | None = None
-        self.bias: np.ndarray | None = None
-        self.goal_codes: np.ndarray | None = None
-        self.sigma: np.ndarray | None = None
-        self.image_shape: tuple[int, int, int] | None = None
+        # Empty until fit() or load().
+        self.mean = self.std = self.filters = self.bias = self.goal_codes = self.sigma = np.empty(0, np.float32)
+        self.image_shape: tuple[int, ...] | None = None
         self.reconstruction_error: tuple[float, float] | None = None
-        self.mean_square_norm: float | None = None
+        self.mean_square_norm = float("nan")
 
     # --- fitting ------------------------------------------------------------------------------
 
@@ -176,7 +172,7 @@ class DeepNRBFeatures:
         return images
 
     def _require_fitted(self) -> None:
-        if self.filters is None:
+        if self.filters.size == 0:
             raise RuntimeError("the feature model is not fitted: call fit(images, goal_views) or load(path)")
 
     # --- features -----------------------------------------------------------------------------
@@ -288,7 +284,8 @@ class DeepNRBFeatures:
         for key, value in arrays.items():
             setattr(model, key, value)
         model.image_shape = tuple(meta["image_shape"])
-        model.reconstruction_error = tuple(meta["reconstruction_error"])
+        first, last = meta["reconstruction_error"]
+        model.reconstruction_error = (first, last)
         model.mean_square_norm = meta["mean_square_norm"]
         return model
 
@@ -302,4 +299,5 @@ def actor_learning_rate(features: DeepNRBFeatures, actor_step: float = 50.0) -> 
     :param actor_step: the step on one-hot features
     :return: the actor's learning rate
     """
+    features._require_fitted()
     return actor_step / features.mean_square_norm

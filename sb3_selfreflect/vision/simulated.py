@@ -113,8 +113,11 @@ class SimulatedVisualGoalWrapper(VisualGoalWrapper):
         **fit_kwargs: Any,
     ) -> None:
         path = Path(features)
+        world = env.unwrapped
+        if not isinstance(world, VisualHomingEnv):
+            raise ValueError(f"SimulatedVisualGoalWrapper needs a VisualHoming-v0 world, got {type(world).__name__}")
         if not path.exists():
-            model = fit_features(env.unwrapped, FeatureFit(**fit_kwargs), seed)
+            model = fit_features(world, FeatureFit(**fit_kwargs), seed)
             path.parent.mkdir(parents=True, exist_ok=True)
             model.save(path)
         super().__init__(env, str(path), reward)
