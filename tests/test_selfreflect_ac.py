@@ -13,6 +13,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.policies import ActorCriticPolicy
 
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import BlendedPolicy, SelfReflectAC, SelfReflectionCallback
@@ -256,3 +257,5 @@ def test_bad_spaces_and_settings_are_named() -> None:
             SelfReflectAC("BlendedPolicy", grid(), **kwargs)
     with pytest.raises(ValueError, match="Policy MlpPolicy unknown"):
         SelfReflectAC("MlpPolicy", grid())
+    with pytest.raises(TypeError, match="needs a BlendedPolicy"):
+        SelfReflectAC(ActorCriticPolicy, grid())
