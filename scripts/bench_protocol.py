@@ -20,6 +20,7 @@ import torch as th
 
 from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect.experiments.statistics import bootstrap_ci, iqm
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC (conjugate, reflect + rewind)": {},
@@ -63,19 +64,6 @@ def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
 
 def slug(name: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
-
-
-def iqm(values: np.ndarray) -> float:
-    """Interquartile mean: the mean of the middle 50 %."""
-    values = np.sort(np.asarray(values, dtype=float))
-    cut = len(values) // 4
-    return float(values[cut : len(values) - cut].mean()) if len(values) > 2 else float(values.mean())
-
-
-def bootstrap_ci(values: np.ndarray, statistic, rng: np.random.Generator, n: int = 2000) -> tuple[float, float]:
-    values = np.asarray(values, dtype=float)
-    samples = [statistic(rng.choice(values, len(values))) for _ in range(n)]
-    return float(np.percentile(samples, 2.5)), float(np.percentile(samples, 97.5))
 
 
 def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -1,5 +1,6 @@
 """The algorithm's numbers against independent computations: closed forms, numpy, finite differences."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -7,6 +8,8 @@ from helpers import ScriptedFeatureEnv, reference_beta, reference_episode, sigmo
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC
+from sb3_selfreflect.common.normalization import RewardScaler, RunningMeanVar
+from sb3_selfreflect.selfreflect_ac.traces import beta_hestenes_stiefel
 
 K, A = 5, 3
 
@@ -75,7 +78,7 @@ def test_algorithm_gradients_mask_the_winner_only(actor_update: str) -> None:
     env = ScriptedFeatureEnv(*scripted_episode())
     model = make_model(env, actor_update=actor_update)
     obs = th.as_tensor(env.features[:1])
-    action, value, grad_w, grad_theta = model._act_with_gradients(obs)
+    action, value, grad_w, grad_theta = model._act_with_gradients(obs, explore=True)
     policy = model.policy
     q = policy.q_values(obs).detach().numpy()[0]
     w = policy.critic_net.weight.detach().numpy()[0]
@@ -286,3 +289,85 @@ def test_accumulating_trace_is_geometric_sum() -> None:
 
 def test_sigmoid_reference_sanity() -> None:
     assert sigmoid(np.array([0.0]))[0] == 0.5
+
+
+def test_hs_beta_is_the_same_from_float32_and_float64_near_a_zero_denominator() -> None:
+    # p_{t−1} almost orthogonal to g_t − g_{t−1}: the true denominator is 1e-7 of the norms it is made
+    # of, ~6e-11 here (the size of real HS denominators), which float32 gradients cannot resolve.
+    rng = np.random.default_rng(0)
+    g_prev, p_prev, change = (rng.normal(size=50) * 1e-2 for _ in range(3))
+    change -= (change @ p_prev) / (p_prev @ p_prev) * p_prev * (1 - 1e-7)
+    g = g_prev + change
+
+    def inputs(dtype: th.dtype) -> list[th.Tensor]:
+        return [th.as_tensor(v, dtype=dtype).to(th.float64) for v in (g, g_prev, p_prev)]
+
+    raw = [float((a - b).dot(a)) / float((a - b).dot(p)) for a, b, p in map(inputs, (th.float32, th.float64))]
+    assert abs(raw[0] / raw[1] - 1) > 0.1 and min(map(abs, raw)) > 1e5, "unguarded, β is rounding noise"
+    assert [beta_hestenes_stiefel(*inputs(d)) for d in (th.float32, th.float64)] == [0.0, 0.0]
+    assert reference_beta("HS", g, g_prev, p_prev) == 0.0
+    # A well-conditioned denominator is not guarded: both precisions agree with the reference.
+    p_prev = change + rng.normal(size=50) * 1e-2
+    betas = [beta_hestenes_stiefel(*inputs(d)) for d in (th.float32, th.float64)]
+    assert betas[0] == pytest.approx(betas[1], rel=1e-5)
+    assert betas[1] == pytest.approx(reference_beta("HS", g, g_prev, p_prev), rel=1e-9)
+
+
+def test_signed_denominator_gives_zero_lambda_for_a_negative_td_error() -> None:
+    grads = [np.array([1.0, 0.5]), np.array([0.8, 0.9])]
+    lambdas = {}
+    for denominator in ("abs", "signed"):
+        trace = EligibilityTrace(2, 0.9, 0.0, "conjugate", "FR", 1.0, lambda_denominator=denominator)
+        trace.step(th.as_tensor(grads[0], dtype=th.float32), 0.5)
+        trace.step(th.as_tensor(grads[1], dtype=th.float32), -0.4)
+        lambdas[denominator] = trace.lambda_t
+    g0, g1 = -2 * 0.5 * grads[0], -2 * -0.4 * grads[1]
+    assert lambdas["abs"] == pytest.approx(min(1.0, (g1 @ g1) / (g0 @ g0) / (0.9 * 0.4)), rel=1e-6)
+    assert lambdas["signed"] == 0.0
+
+
+@pytest.mark.parametrize("scale", [1.0, 1000.0])
+def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float) -> None:
+    # Features ×1000 make the plain step 10⁶ times larger; ObGD's effective step shrinks with ‖e‖₁.
+    features, rewards = scripted_episode(seed=4, steps=4)
+    env = ScriptedFeatureEnv(features * scale, rewards)
+    env.observation_space = gym.spaces.Box(0.0, scale, (K,), np.float32)
+    model = make_model(env, kappa=2.0, learning_rate=1.0, actor_learning_rate=1.0)
+    shifts = []
+
+    class Shift(BaseCallback):
+        """|ΔV(s_t)| of the update against |δ_t|."""
+
+        def _on_step(self) -> bool:
+            obs = th.as_tensor(self.locals["obs_tensor"])
+            with th.no_grad():
+                after = float(self.model.policy.predict_values(obs).item())
+            shifts.append((abs(after - self.locals["value"]), abs(self.locals["td_error"])))
+            return True
+
+    model.learn(len(rewards), callback=Shift())
+    assert all(np.isfinite(model.policy.actor_layer().weight.detach().numpy()).ravel())
+    for shift, delta in shifts:
+        assert shift <= max(delta, 1.0) * 0.75, (shift, delta)  # about |δ|/κ·(1 + 1): never an overshoot
+
+
+def test_reward_scaler_and_feature_statistics_match_numpy() -> None:
+    rng = np.random.default_rng(1)
+    rewards, ends = rng.normal(size=40) * 5, set(range(9, 40, 10))
+    scaler = RewardScaler(gamma=0.9)
+    traces, scaled, u = [], [], 0.0
+    for t, reward in enumerate(rewards):
+        u = 0.9 * u + reward
+        traces.append(u)
+        scaled.append(scaler.scale(float(reward)))
+        expected = reward / np.sqrt((np.var(traces, ddof=1) if len(traces) > 1 else 1.0) + 1e-8)
+        assert scaled[-1] == pytest.approx(expected, rel=1e-9)
+        if t in ends:
+            scaler.reset()
+            u = 0.0
+    samples = rng.normal(size=(30, 4)) * [1, 10, 100, 0.1] + [0, 5, -3, 1]
+    stats = RunningMeanVar((4,))
+    for sample in samples:
+        stats.update(th.as_tensor(sample))
+    np.testing.assert_allclose(stats.mean.numpy(), samples.mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(stats.var.numpy(), samples.var(axis=0, ddof=1), rtol=1e-10)

@@ -1,6 +1,7 @@
 """SelfReflectAC as an SB3 algorithm: runs, callbacks, logging, save/load, bad input."""
 
 import csv
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -8,7 +9,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from helpers import ScriptedFeatureEnv
-from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
@@ -181,8 +182,9 @@ def test_save_load_predicts_and_continues_identically(tmp_path) -> None:
 
     model.set_env(env())
     loaded.set_env(env())
-    model.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
-    loaded.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
+    for each in (model, loaded):  # set_env resets the world: the episode under way is dropped, and said so
+        with pytest.warns(UserWarning, match="middle of an episode"):
+            each.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
     assert [e.length for e in loaded.episode_history] == [e.length for e in model.episode_history]
     np.testing.assert_array_equal(parameters(model), parameters(loaded))
 
@@ -259,3 +261,67 @@ def test_bad_spaces_and_settings_are_named() -> None:
         SelfReflectAC("MlpPolicy", grid())
     with pytest.raises(TypeError, match="needs a BlendedPolicy"):
         SelfReflectAC(ActorCriticPolicy, grid())
+
+
+def test_stochastic_predict_never_touches_the_training_random_stream() -> None:
+    runs = []
+    for evaluate in (False, True):
+        model = SelfReflectAC("BlendedPolicy", grid(), seed=3, exploration_initial_eps=0.5)
+        model.learn(200)
+        if evaluate:  # what an EvalCallback with deterministic=False would do between two learn() calls
+            obs, _ = grid().reset()
+            for _ in range(50):
+                model.predict(obs, deterministic=False)
+        model.learn(300, reset_num_timesteps=False)
+        runs.append(parameters(model))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_exploration_by_episodes_reaches_its_final_value_within_the_run() -> None:
+    model = SelfReflectAC(
+        "BlendedPolicy",
+        grid(),
+        seed=0,
+        exploration_initial_eps=0.5,
+        exploration_final_eps=0.05,
+        exploration_episodes=20,
+    )
+    seen: list[tuple[int, float]] = []
+
+    class Watch(BaseCallback):
+        def _on_step(self) -> bool:
+            seen.append((self.model._episode_num - int(self.locals["done"]), self.model.exploration_rate))
+            return True
+
+    model.learn(30 * 100, callback=[Watch(), StopTrainingOnMaxEpisodes(30)])
+    assert len(model.episode_history) == 30
+    for episode, eps in seen:
+        assert eps == pytest.approx(0.5 - 0.45 * min(1.0, episode / 20))
+    assert seen[-1][1] == pytest.approx(0.05) and seen[0][1] == pytest.approx(0.5)
+
+
+def test_a_mid_episode_reset_warns_that_the_learning_traces_are_dropped(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
+    model.learn(3)  # three steps into the first episode
+    model.save(tmp_path / "mid")
+    loaded = SelfReflectAC.load(tmp_path / "mid", env=grid())
+    with pytest.warns(UserWarning, match="middle of an episode \\(3 steps"):
+        loaded.learn(5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model.learn(100, reset_num_timesteps=False)  # the same env goes on: nothing is dropped
+
+
+def test_save_load_keeps_the_reward_scale_and_feature_statistics(tmp_path) -> None:
+    kwargs = dict(scale_rewards=True, kappa=2.0, policy_kwargs=dict(normalize_features=True, critic_bias=True))
+    model = SelfReflectAC("BlendedPolicy", grid(step_reward=-0.1), seed=5, **kwargs)
+    model.learn(400)
+    assert model.reward_scaler.stats.count == 400 and model.policy.feature_normalizer.count == 400
+    model.save(tmp_path / "scaled")
+    loaded = SelfReflectAC.load(tmp_path / "scaled")
+    for name in ("trace", "stats.count", "stats.mean", "stats.m2"):
+        a, b = (th.as_tensor(eval(f"m.reward_scaler.{name}")) for m in (model, loaded))
+        assert th.equal(a, b), name
+    assert th.equal(model.policy.feature_normalizer.m2, loaded.policy.feature_normalizer.m2)
+    obs = np.eye(100, dtype=np.float32)[[7, 20, 95]]
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

@@ -9,8 +9,12 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
+from sb3_selfreflect.common.normalization import RunningMeanVar
+
 CriticActivation = Literal["sigmoid", "linear"]
 CRITIC_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
+CriticHead = Literal["weighted", "winner"]
+CRITIC_HEADS: tuple[str, ...] = ("weighted", "winner")
 
 
 class BlendedPolicy(BasePolicy):
@@ -27,9 +31,16 @@ class BlendedPolicy(BasePolicy):
     :param action_space: must be ``Discrete``: one actor unit per action
     :param net_arch: sizes of hidden layers before the actor layer (default: none, as in the paper)
     :param activation_fn: activation of the hidden layers
-    :param with_bias: give every layer a bias (default off, as in the paper)
+    :param with_bias: give every actor layer a bias (default off, as in the paper)
     :param critic_activation: ``"sigmoid"`` (the paper: V in (0, 1)) or ``"linear"`` (V = Σ_i Q(i) w(i),
         for returns outside (0, 1))
+    :param critic_head: ``"weighted"``: the critic reads every unit, Σ_i Q(i) w(i) (the paper);
+        ``"winner"``: winner takes all in the critic too, it reads the unit of the action taken
+        (the greedy one when no action is given), Q(a) w(a)
+    :param critic_bias: give the critic unit a bias b (V = σ(Σ_i Q(i) w(i) + b) or Σ_i Q(i) w(i) + b);
+        ``None``: as ``with_bias``
+    :param normalize_features: standardise the features F by their running mean and variance
+        (updated by the algorithm with :meth:`observe`) before the actor layer
     :param actor_init_std: standard deviation of the normal initial actor weights
     :param critic_init: initial value of every critic weight w(i); positive, so that raising the
         winner's Q raises V and the TD error credits the action it followed
@@ -46,6 +57,9 @@ class BlendedPolicy(BasePolicy):
         activation_fn: type[nn.Module] = nn.Tanh,
         with_bias: bool = False,
         critic_activation: CriticActivation = "sigmoid",
+        critic_head: CriticHead = "weighted",
+        critic_bias: bool | None = None,
+        normalize_features: bool = False,
         actor_init_std: float = 0.01,
         critic_init: float = 1.0,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
@@ -60,6 +74,8 @@ class BlendedPolicy(BasePolicy):
             raise ValueError(
                 f"critic_activation={critic_activation!r} is unknown; expected one of {CRITIC_ACTIVATIONS}"
             )
+        if critic_head not in CRITIC_HEADS:
+            raise ValueError(f"critic_head={critic_head!r} is unknown; expected one of {CRITIC_HEADS}")
         if net_arch is not None and any(not isinstance(size, int) or size <= 0 for size in net_arch):
             raise ValueError(f"net_arch={net_arch!r}: hidden layer sizes must be positive integers")
         if not actor_init_std >= 0:
@@ -75,15 +91,19 @@ class BlendedPolicy(BasePolicy):
         self.activation_fn = activation_fn
         self.with_bias = with_bias
         self.critic_activation = critic_activation
+        self.critic_head = critic_head
+        self.critic_bias = critic_bias
+        self.normalize_features = normalize_features
         self.actor_init_std = actor_init_std
         self.critic_init = critic_init
         self.n_actions = int(action_space.n)
 
         self.features_extractor = self.make_features_extractor()
         self.features_dim = self.features_extractor.features_dim
+        self.feature_normalizer = RunningMeanVar((self.features_dim,)) if normalize_features else None
         layers = create_mlp(self.features_dim, self.n_actions, self.net_arch, activation_fn, with_bias=with_bias)
         self.actor_net = nn.Sequential(*layers, nn.Sigmoid())
-        self.critic_net = nn.Linear(self.n_actions, 1, bias=with_bias)
+        self.critic_net = nn.Linear(self.n_actions, 1, bias=with_bias if critic_bias is None else critic_bias)
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -103,6 +123,9 @@ class BlendedPolicy(BasePolicy):
             activation_fn=self.activation_fn,
             with_bias=self.with_bias,
             critic_activation=self.critic_activation,
+            critic_head=self.critic_head,
+            critic_bias=self.critic_bias,
+            normalize_features=self.normalize_features,
             actor_init_std=self.actor_init_std,
             critic_init=self.critic_init,
             features_extractor_class=self.features_extractor_class,
@@ -128,13 +151,30 @@ class BlendedPolicy(BasePolicy):
         :param obs: batch of observations
         :return: the actor layer's outputs Q, shape (batch, n_actions)
         """
-        return self.actor_net(self.extract_features(obs, self.features_extractor))
+        features = self.extract_features(obs, self.features_extractor)
+        if self.feature_normalizer is not None:
+            features = self.feature_normalizer.normalize(features)
+        return self.actor_net(features)
 
-    def value_from_q(self, q_values: th.Tensor) -> th.Tensor:
+    def observe(self, obs: PyTorchObs) -> None:
+        """
+        Add one observation to the running statistics of the features (``normalize_features``).
+
+        :param obs: a batch of one observation
+        """
+        if self.feature_normalizer is not None:
+            with th.no_grad():
+                self.feature_normalizer.update(self.extract_features(obs, self.features_extractor)[0])
+
+    def value_from_q(self, q_values: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
         """
         :param q_values: actor layer outputs, shape (batch, n_actions)
+        :param actions: the actions taken, shape (batch,), for the ``"winner"`` head (default: the greedy ones)
         :return: the critic's V, shape (batch,)
         """
+        if self.critic_head == "winner":
+            chosen = q_values.detach().argmax(dim=1) if actions is None else actions
+            q_values = q_values * nn.functional.one_hot(chosen, self.n_actions).to(q_values)
         z = self.critic_net(q_values).squeeze(-1)
         return th.sigmoid(z) if self.critic_activation == "sigmoid" else z
 

@@ -29,6 +29,8 @@ class PaperRule:
     max_consecutive_rewinds=None)`` is the paper's rule to the letter.
 
     :param rewind_after: number of initial episodes that are never rewound (the paper's j)
+    :param reflect_after: number of initial episodes that are never reflected on (the paper's
+        stage 1: no reflection before episode 10, ``reflect_after=9``)
     :param history_window: compare with the last N episodes only (the paper's proposed fix: an
         early very long episode no longer shields later bad ones); ``None``: all past episodes
     :param rewind_needs_success: rewind only once a past episode has succeeded
@@ -36,13 +38,15 @@ class PaperRule:
     """
 
     rewind_after: int = 5
+    reflect_after: int = 0
     history_window: int | None = None
     rewind_needs_success: bool = True
     max_consecutive_rewinds: int | None = 1
 
     def __post_init__(self) -> None:
-        if self.rewind_after < 0:
-            raise ValueError(f"rewind_after={self.rewind_after!r} must be >= 0")
+        for name in ("rewind_after", "reflect_after"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")
         if self.history_window is not None and self.history_window < 2:
             raise ValueError(f"history_window={self.history_window!r} must be >= 2 (or None for all episodes)")
         if self.max_consecutive_rewinds is not None and self.max_consecutive_rewinds < 1:
@@ -58,7 +62,7 @@ class PaperRule:
         )
         if not episode.success:
             return "rewind" if may_rewind else None
-        if len(lengths) >= 2 and episode.length <= lengths[1]:
+        if len(past) >= self.reflect_after and len(lengths) >= 2 and episode.length <= lengths[1]:
             return "reflect"
         if may_rewind and lengths and episode.length >= lengths[-1]:
             return "rewind"
@@ -78,9 +82,12 @@ class SelfReflectionCallback(BaseCallback):
     """
     At each episode end of a :class:`SelfReflectAC`, ask a decision function what to do with the
     episode's learning and do it: :meth:`SelfReflectAC.reflect`, :meth:`SelfReflectAC.rewind`, or
-    nothing. Episodes with learning switched off (cool-down) are left alone.
+    nothing. Episodes with learning switched off (cool-down) are left alone, unless the model keeps
+    their learning traces (``cooldown_learning_traces``): then they may be reflected on, never rewound.
 
     :param rewind_after: the paper's j (see :class:`PaperRule`); ignored with ``decision_fn``
+    :param reflect_after: no reflection in the first N episodes (see :class:`PaperRule`); ignored
+        with ``decision_fn``
     :param history_window: compare with the last N episodes only; ignored with ``decision_fn``
     :param decision_fn: your own rule, ``fn(episode, past_episodes) -> "reflect" | "rewind" | None``
         (default: :class:`PaperRule`)
@@ -94,6 +101,7 @@ class SelfReflectionCallback(BaseCallback):
     def __init__(
         self,
         rewind_after: int = 5,
+        reflect_after: int = 0,
         history_window: int | None = None,
         decision_fn: DecisionFn | None = None,
         allow_reflect: bool = True,
@@ -102,7 +110,9 @@ class SelfReflectionCallback(BaseCallback):
     ) -> None:
         super().__init__(verbose)
         self.decision_fn: DecisionFn = (
-            PaperRule(rewind_after=rewind_after, history_window=history_window) if decision_fn is None else decision_fn
+            PaperRule(rewind_after=rewind_after, reflect_after=reflect_after, history_window=history_window)
+            if decision_fn is None
+            else decision_fn
         )
         self.allow_reflect = allow_reflect
         self.allow_rewind = allow_rewind
@@ -124,7 +134,7 @@ class SelfReflectionCallback(BaseCallback):
             raise ValueError(f"the decision function returned {decision!r}; expected 'reflect', 'rewind' or None")
         if decision == "reflect" and self.allow_reflect:
             self.model.reflect()
-        elif decision == "rewind" and self.allow_rewind:
+        elif decision == "rewind" and self.allow_rewind and episode.learned:
             self.model.rewind()
         else:
             return True

@@ -2,6 +2,7 @@
 
 import sys
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, Literal, TypeVar
 
@@ -16,9 +17,10 @@ from stable_baselines3.common.utils import LinearSchedule, safe_mean
 from torch import nn
 
 from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.common.normalization import RewardScaler
 from sb3_selfreflect.common.schedules import as_schedule
 from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy
-from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, TraceMode
+from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, LambdaDenominator, TraceMode
 
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
 ActorUpdate = Literal["winner", "all"]
@@ -57,14 +59,28 @@ class SelfReflectAC(BaseAlgorithm):
         ``"accumulating"`` (fixed λ, eq. 15, 16)
     :param beta_rule: conjugate β: ``"PR"`` (Polak–Ribière, clipped at 0), ``"FR"``, ``"HS"``
     :param lambda_max: upper bound of the conjugate λ_t
+    :param lambda_denominator: conjugate λ_t = β_t / (γ|δ_t|) with ``"abs"``, or the paper's
+        β_t / (γ δ_t) with ``"signed"`` (eq. 12 writes γλ_t = β_t / Err_t)
     :param actor_update: ``"winner"``: the actor learns on the unit of the action taken only (its
         gradient enters the actor trace through Q(a_t) alone); ``"all"``: through every unit
     :param rho: regulariser ρ of reflect (θ ← ρθ + L) and rewind (θ ← (θ − L)/ρ)
+    :param scale_rewards: learn from rewards divided by the running standard deviation of the
+        discounted return (streaming deep RL's reward scaling), so that any reward convention gives
+        TD errors of order one; the episode returns reported stay the environment's
+    :param kappa: overshoot bound κ of the critic's step (streaming deep RL's ObGD): the step size
+        is α / max(1, α κ max(|δ|, 1) ‖e‖₁), so that one update cannot overshoot whatever the scale
+        of the features; ``None``: the plain step α
+    :param actor_kappa: κ of the actor's step (default: ``kappa``)
     :param exploration_fraction: fraction of training over which ε decays
+    :param exploration_episodes: decay ε over this many episodes instead (a run stopped after N
+        episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
     :param exploration_initial_eps: initial ε of the ε-greedy exploration
     :param exploration_final_eps: final ε
     :param learning_enabled: learn online; ``False`` is the paper's cool-down: greedy actions, no
         updates, no reflection, episodes still recorded
+    :param cooldown_learning_traces: with ``learning_enabled=False``, still compute each step's
+        update into the learning traces without applying it, so that a cool-down episode can be
+        reflected on (the paper reflected on its episode 31); such an episode cannot be rewound
     :param success_key: the ``info`` key that tells, at an episode's end, whether it succeeded (SB3's
         ``"is_success"``); when absent, or with ``None``, success is "terminated, not truncated"
         (a simulated world's ``is_success`` is ground truth the robot would not have)
@@ -93,12 +109,18 @@ class SelfReflectAC(BaseAlgorithm):
         trace_mode: TraceMode = "conjugate",
         beta_rule: BetaRule = "PR",
         lambda_max: float = 0.9,
+        lambda_denominator: LambdaDenominator = "abs",
         actor_update: ActorUpdate = "winner",
         rho: float = 1.0,
+        scale_rewards: bool = False,
+        kappa: float | None = None,
+        actor_kappa: float | None = None,
         exploration_fraction: float = 0.5,
+        exploration_episodes: int | None = None,
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         learning_enabled: bool = True,
+        cooldown_learning_traces: bool = False,
         success_key: str | None = "is_success",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -137,18 +159,26 @@ class SelfReflectAC(BaseAlgorithm):
         self.trace_mode = trace_mode
         self.beta_rule = beta_rule
         self.lambda_max = lambda_max
+        self.lambda_denominator = lambda_denominator
         self.actor_update = actor_update
         self.rho = rho
+        self.scale_rewards = scale_rewards
+        self.kappa = kappa
+        self.actor_kappa = actor_kappa
         self.exploration_fraction = exploration_fraction
+        self.exploration_episodes = exploration_episodes
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.learning_enabled = learning_enabled
+        self.cooldown_learning_traces = cooldown_learning_traces
         self.success_key = success_key
         self.exploration_rate = exploration_initial_eps
         self.episode_history: list[EpisodeRecord] = []
         self.n_reflected = 0
         self.n_rewound = 0
         self._rng = np.random.default_rng(seed)
+        # predict(deterministic=False) draws from its own generator: evaluating never changes training.
+        self._predict_rng = np.random.default_rng(None if seed is None else seed + 1)
         self._episode_length = 0
         self._episode_return = 0.0
         self._decision_pending = False
@@ -173,6 +203,14 @@ class SelfReflectAC(BaseAlgorithm):
             raise ValueError(f"actor_update={self.actor_update!r} is unknown; expected one of {ACTOR_UPDATES}")
         if not self.rho > 0:
             raise ValueError(f"rho={self.rho!r} must be > 0 (rewind divides by it)")
+        for name in ("kappa", "actor_kappa"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise ValueError(f"{name}={value!r} must be > 0 (or None: no overshoot bound)")
+        if self.exploration_episodes is not None and not (
+            isinstance(self.exploration_episodes, int) and self.exploration_episodes >= 1
+        ):
+            raise ValueError(f"exploration_episodes={self.exploration_episodes!r} must be a positive integer or None")
 
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
@@ -191,14 +229,15 @@ class SelfReflectAC(BaseAlgorithm):
         n_critic = sum(p.numel() for p in self._critic_params)
         n_actor = sum(p.numel() for p in self._actor_params)
         actor_lambda = self.trace_lambda if self.actor_trace_lambda is None else self.actor_trace_lambda
-        options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device)
+        options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device, self.lambda_denominator)
         self.critic_trace = EligibilityTrace(n_critic, self.gamma, self.trace_lambda, *options)
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
+        self.reward_scaler = RewardScaler(self.gamma)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_critic_params", "_actor_params"]
+        return [*super()._excluded_save_params(), "_critic_params", "_actor_params", "reward_scaler"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         trace_tensors = [
@@ -206,7 +245,8 @@ class SelfReflectAC(BaseAlgorithm):
             for trace in ("critic_trace", "actor_trace")
             for tensor in ("trace", "prev_gradient", "prev_direction")
         ]
-        return ["policy"], [*trace_tensors, "critic_learning_trace", "actor_learning_trace"]
+        scaler = [f"reward_scaler.{name}" for name in ("trace", "stats.count", "stats.mean", "stats.m2")]
+        return ["policy"], [*trace_tensors, "critic_learning_trace", "actor_learning_trace", *scaler]
 
     # --- acting -----------------------------------------------------------------------------
 
@@ -229,12 +269,13 @@ class SelfReflectAC(BaseAlgorithm):
         actions, state = self.policy.predict(observation, state, episode_start, deterministic)
         if not deterministic:
             n_actions = self.policy.n_actions
+            rng = self._predict_rng
             if np.ndim(actions) == 0:
-                if self._rng.random() < self.exploration_rate:
-                    actions = np.array(self._rng.integers(n_actions))
+                if rng.random() < self.exploration_rate:
+                    actions = np.array(rng.integers(n_actions))
             else:
-                explore = self._rng.random(len(actions)) < self.exploration_rate
-                actions = np.where(explore, self._rng.integers(n_actions, size=len(actions)), actions)
+                explore = rng.random(len(actions)) < self.exploration_rate
+                actions = np.where(explore, rng.integers(n_actions, size=len(actions)), actions)
         return actions, state
 
     def _obs_tensor(self, observation: Any) -> th.Tensor:
@@ -267,6 +308,14 @@ class SelfReflectAC(BaseAlgorithm):
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
+        assert self._last_episode_starts is not None
+        if self._episode_length > 0 and self._last_episode_starts[0]:
+            warnings.warn(
+                f"the environment was reset in the middle of an episode ({self._episode_length} steps, e.g. a model "
+                "saved mid-episode and loaded): that episode's learning traces are dropped, it will not be "
+                "reflected on or rewound",
+                stacklevel=2,
+            )
         callback.on_training_start(locals(), globals())
         callback.on_rollout_start()
         while self.num_timesteps < total_timesteps:
@@ -282,12 +331,15 @@ class SelfReflectAC(BaseAlgorithm):
         if self._last_episode_starts[0]:
             self._begin_episode()
         self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-        self.exploration_rate = self.exploration_schedule(self._current_progress_remaining)
+        self.exploration_rate = self._exploration_now()
         learning = self.learning_enabled
+        tracing = learning or self.cooldown_learning_traces
         obs_tensor = self._obs_tensor(self._last_obs)
 
-        if learning:
-            action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor)
+        if tracing:
+            if learning:
+                self.policy.observe(obs_tensor)
+            action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor, learning)
         else:
             with th.no_grad():
                 action = int(self.policy.q_values(obs_tensor).argmax(dim=1).item())
@@ -300,15 +352,16 @@ class SelfReflectAC(BaseAlgorithm):
         truncated = bool(info.get("TimeLimit.truncated", False))
         self._check_finite(reward, new_obs, info.get("terminal_observation"))
 
-        if learning:
+        if tracing:
             if done and not truncated:
                 next_value = 0.0
             else:
                 next_obs = info["terminal_observation"] if done else new_obs
                 with th.no_grad():
                     next_value = float(self.policy.predict_values(self._obs_tensor(next_obs)).item())
-            td_error = reward + self.gamma * next_value - value
-            self._update(critic_gradient, actor_gradient, td_error)
+            learned_reward = self.reward_scaler.scale(reward) if self.scale_rewards else reward
+            td_error = learned_reward + self.gamma * next_value - value
+            self._update(critic_gradient, actor_gradient, td_error, apply=learning)
 
         self._episode_length += 1
         self._episode_return += reward
@@ -324,10 +377,17 @@ class SelfReflectAC(BaseAlgorithm):
             self.dump_logs()
         return continue_training
 
-    def _act_with_gradients(self, obs_tensor: th.Tensor) -> tuple[int, float, th.Tensor, th.Tensor]:
-        """Choose the action and take ∇V(s) for both parameter groups in one backward pass."""
+    def _exploration_now(self) -> float:
+        """ε of this step: by episodes (``exploration_episodes``) or by the step schedule."""
+        if self.exploration_episodes is None:
+            return float(self.exploration_schedule(self._current_progress_remaining))
+        done = min(1.0, self._episode_num / self.exploration_episodes)
+        return self.exploration_initial_eps + done * (self.exploration_final_eps - self.exploration_initial_eps)
+
+    def _act_with_gradients(self, obs_tensor: th.Tensor, explore: bool) -> tuple[int, float, th.Tensor, th.Tensor]:
+        """Choose the action (ε-greedy if ``explore``) and take ∇V(s) for both parameter groups in one backward pass."""
         q_values = self.policy.q_values(obs_tensor)
-        if self._rng.random() < self.exploration_rate:
+        if explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
         else:
             action = int(q_values.detach().argmax(dim=1).item())
@@ -335,19 +395,27 @@ class SelfReflectAC(BaseAlgorithm):
             # Same forward values, but the gradient reaches θ through the winning unit only.
             mask = nn.functional.one_hot(th.tensor([action]), self.policy.n_actions).to(q_values)
             q_values = q_values.detach() + mask * (q_values - q_values.detach())
-        value = self.policy.value_from_q(q_values)[0]
+        value = self.policy.value_from_q(q_values, th.tensor([action], device=q_values.device))[0]
         gradients = th.autograd.grad(value, self._critic_params + self._actor_params)
         n_critic = len(self._critic_params)
         return action, float(value.item()), _flat(gradients[:n_critic]), _flat(gradients[n_critic:])
 
-    def _update(self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float) -> None:
-        """Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, applied at once and added to the learning traces."""
+    def _update(self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float, apply: bool) -> None:
+        """
+        Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, added to the learning traces and, if
+        ``apply``, to the parameters at once.
+        """
         critic_trace = self.critic_trace.step(critic_gradient, td_error)
         actor_trace = self.actor_trace.step(actor_gradient, td_error)
-        critic_step = (self.lr_schedule(self._current_progress_remaining) * td_error) * critic_trace
-        actor_step = (self.actor_lr_schedule(self._current_progress_remaining) * td_error) * actor_trace
-        self._add_to(self._critic_params, critic_step)
-        self._add_to(self._actor_params, actor_step)
+        progress = self._current_progress_remaining
+        critic_alpha = self._bounded(self.lr_schedule(progress), self.kappa, td_error, critic_trace)
+        actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
+        actor_alpha = self._bounded(self.actor_lr_schedule(progress), actor_kappa, td_error, actor_trace)
+        critic_step = (critic_alpha * td_error) * critic_trace
+        actor_step = (actor_alpha * td_error) * actor_trace
+        if apply:
+            self._add_to(self._critic_params, critic_step)
+            self._add_to(self._actor_params, actor_step)
         self.critic_learning_trace += critic_step
         self.actor_learning_trace += actor_step
         self._n_updates += 1
@@ -356,8 +424,17 @@ class SelfReflectAC(BaseAlgorithm):
         self.logger.record_mean("train/lambda_critic", self.critic_trace.lambda_t)
         self.logger.record_mean("train/lambda_actor", self.actor_trace.lambda_t)
         if self.trace_mode == "conjugate":
-            self.logger.record_mean("train/beta_critic", self.critic_trace.beta)
-            self.logger.record_mean("train/beta_actor", self.actor_trace.beta)
+            for name, trace in (("critic", self.critic_trace), ("actor", self.actor_trace)):
+                self.logger.record_mean(f"train/beta_{name}", trace.beta)
+                self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
+                self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
+
+    @staticmethod
+    def _bounded(alpha: float, kappa: float | None, td_error: float, trace: th.Tensor) -> float:
+        """ObGD: the step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ stays ≤ 1."""
+        if kappa is None:
+            return alpha
+        return alpha / max(1.0, alpha * kappa * max(abs(td_error), 1.0) * float(trace.abs().sum()))
 
     @staticmethod
     def _add_to(params: list[nn.Parameter], flat_step: th.Tensor) -> None:
@@ -388,6 +465,7 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace.reset()
         self.critic_learning_trace.zero_()
         self.actor_learning_trace.zero_()
+        self.reward_scaler.reset()
         self._episode_length = 0
         self._episode_return = 0.0
         self._decision_pending = False
@@ -406,11 +484,15 @@ class SelfReflectAC(BaseAlgorithm):
             )
         )
         self._episode_num += 1
-        self._decision_pending = learned
+        self._decision_pending = learned or self.cooldown_learning_traces
+        self._episode_length, self._episode_return = 0, 0.0
 
     @property
     def decision_pending(self) -> bool:
-        """Whether the last episode ended with learning on and was neither reflected nor rewound yet."""
+        """
+        Whether the last episode holds learning traces (learning was on, or ``cooldown_learning_traces``)
+        and was neither reflected nor rewound yet.
+        """
         return self._decision_pending
 
     def reflect(self) -> None:
@@ -432,6 +514,8 @@ class SelfReflectAC(BaseAlgorithm):
                 f"cannot {decision}: no finished learning episode is waiting for a decision "
                 "(call it at the end of an episode, once)"
             )
+        if decision == "rewind" and not self.episode_history[-1].learned:
+            raise RuntimeError("cannot rewind a cool-down episode: its updates were never applied")
         with th.no_grad():
             for params, learning_trace in (
                 (self._critic_params, self.critic_learning_trace),

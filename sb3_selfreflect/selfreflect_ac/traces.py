@@ -3,8 +3,14 @@ Eligibility traces of one parameter group: accumulating (fixed λ) or conjugate-
 
 The conjugate form follows the paper's eq. (7), (11), (12): the squared TD error
 Err² = δ² has the gradient g_t = −2 δ_t ∇V(s_t); a conjugate-gradient rule gives β_t; the trace
-decays by γλ_t with λ_t = β_t / (γ |δ_t|), bounded to [0, λ_max] (unbounded, the implied λ_t is
-negative or far above 1 most of the time). ``docs/ALGORITHM.md`` writes the whole step out.
+decays by γλ_t with λ_t = β_t / (γ |δ_t|) (or the paper's signed β_t / (γ δ_t)), bounded to
+[0, λ_max] (unbounded, the implied λ_t is negative or far above 1 most of the time).
+``docs/ALGORITHM.md`` writes the whole step out.
+
+β is computed in float64 from the float32 gradients. Its guards: a zero ‖g_{t−1}‖² (the first
+step of an episode) gives β = 0 for PR and FR; for HS, whose denominator (g_t − g_{t−1})ᵀ p_{t−1}
+is a difference of large terms, a denominator within ``HS_RELATIVE_GUARD`` of
+‖g_t − g_{t−1}‖ ‖p_{t−1}‖ is rounding noise and gives β = 0 (a steepest-descent restart).
 """
 
 from collections.abc import Callable
@@ -14,23 +20,28 @@ import torch as th
 
 TraceMode = Literal["accumulating", "conjugate"]
 BetaRule = Literal["PR", "FR", "HS"]
+LambdaDenominator = Literal["abs", "signed"]
 TRACE_MODES: tuple[str, ...] = ("accumulating", "conjugate")
+LAMBDA_DENOMINATORS: tuple[str, ...] = ("abs", "signed")
 
-# Denominators below this are treated as zero: β falls back to 0 (a steepest-descent restart).
-_TINY = 1e-12
+# The float32 gradients carry ~1e-7 relative error; an HS denominator below this share of the
+# norms it is made of cannot be told from zero.
+HS_RELATIVE_GUARD = 1e-6
+# |δ| below this is treated as this, so that λ_t = β_t / (γ|δ_t|) stays finite (then clipped).
+_TINY_TD = 1e-12
 
 
 def beta_polak_ribiere(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
     """
     PR+: max(0, (g_t − g_{t−1})ᵀ g_t / g_{t−1}ᵀ g_{t−1}).
 
-    :param gradient: g_t
+    :param gradient: g_t (float64)
     :param prev_gradient: g_{t−1}
     :param prev_direction: p_{t−1} (unused by this rule)
     :return: β_t
     """
     denominator = float(prev_gradient.dot(prev_gradient))
-    if denominator <= _TINY:
+    if denominator == 0.0:
         return 0.0
     return max(0.0, float((gradient - prev_gradient).dot(gradient)) / denominator)
 
@@ -39,29 +50,30 @@ def beta_fletcher_reeves(gradient: th.Tensor, prev_gradient: th.Tensor, prev_dir
     """
     FR: g_tᵀ g_t / g_{t−1}ᵀ g_{t−1}.
 
-    :param gradient: g_t
+    :param gradient: g_t (float64)
     :param prev_gradient: g_{t−1}
     :param prev_direction: p_{t−1} (unused by this rule)
     :return: β_t
     """
     denominator = float(prev_gradient.dot(prev_gradient))
-    if denominator <= _TINY:
+    if denominator == 0.0:
         return 0.0
     return float(gradient.dot(gradient)) / denominator
 
 
 def beta_hestenes_stiefel(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
     """
-    HS: (g_t − g_{t−1})ᵀ g_t / (g_t − g_{t−1})ᵀ p_{t−1}.
+    HS: (g_t − g_{t−1})ᵀ g_t / (g_t − g_{t−1})ᵀ p_{t−1}, 0 when the denominator is rounding noise.
 
-    :param gradient: g_t
+    :param gradient: g_t (float64)
     :param prev_gradient: g_{t−1}
     :param prev_direction: p_{t−1}
     :return: β_t
     """
     change = gradient - prev_gradient
     denominator = float(change.dot(prev_direction))
-    if abs(denominator) <= _TINY:
+    scale = float(change.norm() * prev_direction.norm())
+    if abs(denominator) <= HS_RELATIVE_GUARD * scale or scale == 0.0:
         return 0.0
     return float(change.dot(gradient)) / denominator
 
@@ -79,7 +91,7 @@ class EligibilityTrace:
 
     Each step: ``e ← γλ_t e + ∇V(s_t)``. With ``mode="accumulating"`` λ_t = ``trace_lambda``; with
     ``mode="conjugate"`` λ_t = clip(β_t / (γ|δ_t|), 0, ``lambda_max``) and the conjugate direction
-    p_t = −g_t + β_t p_{t−1} is carried for the Hestenes–Stiefel rule.
+    p_t = −g_t + β_t p_{t−1} is carried (float64) for the Hestenes–Stiefel rule.
 
     :param size: number of parameters in the group
     :param gamma: discount factor γ
@@ -89,6 +101,8 @@ class EligibilityTrace:
         (Hestenes–Stiefel); conjugate mode only
     :param lambda_max: upper bound of the conjugate λ_t
     :param device: torch device of the vectors
+    :param lambda_denominator: ``"abs"``: λ_t = β_t / (γ|δ_t|); ``"signed"``: the paper's
+        β_t / (γ δ_t) (eq. 12 divides by Err_t), so that a negative δ_t gives λ_t = 0
     """
 
     def __init__(
@@ -100,23 +114,30 @@ class EligibilityTrace:
         beta_rule: BetaRule = "PR",
         lambda_max: float = 1.0,
         device: th.device | str = "cpu",
+        lambda_denominator: LambdaDenominator = "abs",
     ) -> None:
         if mode not in TRACE_MODES:
             raise ValueError(f"trace_mode={mode!r} is unknown; expected one of {TRACE_MODES}")
         if beta_rule not in BETA_RULES:
             raise ValueError(f"beta_rule={beta_rule!r} is unknown; expected one of {tuple(BETA_RULES)}")
+        if lambda_denominator not in LAMBDA_DENOMINATORS:
+            raise ValueError(
+                f"lambda_denominator={lambda_denominator!r} is unknown; expected one of {LAMBDA_DENOMINATORS}"
+            )
         self.gamma = gamma
         self.trace_lambda = trace_lambda
         self.mode = mode
         self.beta_rule = beta_rule
         self.lambda_max = lambda_max
+        self.lambda_denominator = lambda_denominator
         self._beta_fn = BETA_RULES[beta_rule]
         self.trace = th.zeros(size, device=device)
-        self.prev_gradient = th.zeros(size, device=device)
-        self.prev_direction = th.zeros(size, device=device)
-        # Values of the last step, for logging.
+        self.prev_gradient = th.zeros(size, dtype=th.float64, device=device)
+        self.prev_direction = th.zeros(size, dtype=th.float64, device=device)
+        # Values of the last step, for logging: β, λ, and whether λ was clipped to 0 or to λ_max.
         self.beta = 0.0
         self.lambda_t = trace_lambda if mode == "accumulating" else 0.0
+        self.clipped_low = self.clipped_high = False
 
     def reset(self) -> None:
         """Zero the trace and the conjugate-gradient memory (start of an episode)."""
@@ -136,10 +157,13 @@ class EligibilityTrace:
         if self.mode == "accumulating":
             decay = self.gamma * self.trace_lambda
         else:
-            gradient = -2.0 * td_error * value_gradient
+            gradient = -2.0 * td_error * value_gradient.to(th.float64)
             beta = self._beta_fn(gradient, self.prev_gradient, self.prev_direction)
-            scale = self.gamma * abs(td_error)
-            self.lambda_t = min(max(beta / max(scale, _TINY), 0.0), self.lambda_max)
+            error = td_error if self.lambda_denominator == "signed" else abs(td_error)
+            scale = self.gamma * (error if abs(error) > _TINY_TD else _TINY_TD)
+            raw = beta / scale
+            self.clipped_low, self.clipped_high = raw <= 0.0, raw >= self.lambda_max
+            self.lambda_t = min(max(raw, 0.0), self.lambda_max)
             decay = self.gamma * self.lambda_t
             self.prev_direction.mul_(beta).sub_(gradient)
             self.prev_gradient.copy_(gradient)

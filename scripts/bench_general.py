@@ -1,0 +1,179 @@
+"""
+SelfReflectAC with its defaults on gymnasium's small discrete tasks, beside SB3's A2C, PPO and DQN
+with theirs, at the same step budget: greedy success per seed, IQM with a 95 % bootstrap CI over
+seeds, learning curves (greedy success at 10 points of training) as a PNG.
+
+Tasks and their reward conventions: FrozenLake 4x4 and 8x8 (not slippery; sparse 0/1 goal),
+CliffWalking (−1 per step, −100 for the cliff, 200-step cap), CartPole (+1 per step, success: a
+greedy return ≥ 195), GridHoming-v0 (this project's world, sparse 0/1 goal).
+
+    python scripts/bench_general.py --seeds 10 --workers 2 --out runs/bench_general
+    python scripts/bench_general.py --seeds 3 --algos SelfReflectAC --tasks FrozenLake-4x4 \\
+        --kwargs '{"kappa": 2.0}'       # one variant's hyperparameters, for experiments
+"""
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import envs  # noqa: F401  (registers GridHoming-v0)
+from sb3_selfreflect.experiments.statistics import bootstrap_ci, iqm
+
+
+@dataclass(frozen=True)
+class Task:
+    """
+    :param env_id: gymnasium id
+    :param steps: training budget
+    :param min_return: a greedy episode succeeds at this return or more ...
+    :param max_length: ... or (when set) by ending before this many steps
+    :param env_kwargs: keyword arguments of the env
+    :param eval_episodes: greedy episodes per evaluation (success: all of them succeed)
+    """
+
+    env_id: str
+    steps: int
+    min_return: float | None = None
+    max_length: int | None = None
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    eval_episodes: int = 1
+
+
+TASKS: dict[str, Task] = {
+    "FrozenLake-4x4": Task("FrozenLake-v1", 20_000, min_return=1.0, env_kwargs=dict(map_name="4x4", is_slippery=False)),
+    "FrozenLake-8x8": Task("FrozenLake-v1", 60_000, min_return=1.0, env_kwargs=dict(map_name="8x8", is_slippery=False)),
+    "CliffWalking": Task("CliffWalking-v1", 30_000, max_length=200, env_kwargs=dict(max_episode_steps=200)),
+    "CartPole": Task("CartPole-v1", 50_000, min_return=195.0, eval_episodes=5),
+    "GridHoming": Task("GridHoming-v0", 10_000, min_return=1.0),
+}
+ALGOS = ("SelfReflectAC", "SelfReflectAC, no reflection", "A2C", "PPO", "DQN")
+
+
+def make_model(algo: str, env: gym.Env, seed: int, kwargs: dict[str, Any]):
+    """An algorithm with its defaults (``kwargs`` on top, for SelfReflectAC) and its callback."""
+    from stable_baselines3 import A2C, DQN, PPO
+
+    from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+
+    if algo.startswith("SelfReflectAC"):
+        callback = None if "no reflection" in algo else SelfReflectionCallback()
+        return SelfReflectAC("BlendedPolicy", env, seed=seed, **kwargs), callback
+    return {"A2C": A2C, "PPO": PPO, "DQN": DQN}[algo]("MlpPolicy", env, seed=seed, device="cpu"), None
+
+
+def greedy_success(model, env: gym.Env, task: Task) -> bool:
+    """Whether every one of ``task.eval_episodes`` greedy episodes succeeds."""
+    for episode in range(task.eval_episodes):
+        observation, _ = env.reset(seed=10_000 + episode)
+        total, length, done = 0.0, 0, False
+        while not done:
+            action, _ = model.predict(observation, deterministic=True)
+            observation, reward, terminated, truncated, _ = env.step(int(action))
+            total, length, done = total + float(reward), length + 1, terminated or truncated
+        reached = (task.min_return is None or total >= task.min_return) and (
+            task.max_length is None or (terminated and length < task.max_length)
+        )
+        if not reached:
+            return False
+    return True
+
+
+def run_one(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+    """Train one (task, algorithm, seed) and evaluate it greedily at 10 points and at the end."""
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    th.set_num_threads(1)
+    task_name, algo, seed, kwargs = job
+    task = TASKS[task_name]
+    env = gym.make(task.env_id, **task.env_kwargs)
+    eval_env = gym.make(task.env_id, **task.env_kwargs)
+    model, reflection = make_model(algo, env, seed, kwargs)
+    curve: list[tuple[int, bool]] = []
+    every = task.steps // 10
+
+    class Curve(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps % every == 0:
+                curve.append((self.num_timesteps, greedy_success(self.model, eval_env, task)))
+            return True
+
+    callbacks = [Curve()] + ([reflection] if reflection is not None else [])
+    started = time.perf_counter()
+    model.learn(task.steps, callback=callbacks)
+    seconds = time.perf_counter() - started
+    success = greedy_success(model, eval_env, task)
+    return dict(task=task_name, algo=algo, seed=seed, success=success, curve=curve, seconds=seconds)
+
+
+def summarise(runs: list[dict[str, Any]], tasks: list[str], algos: list[str]) -> str:
+    """A markdown table: per task and algorithm, solved seeds and the IQM [95 % CI] of success."""
+    rng = np.random.default_rng(0)
+    header = "| task | " + " | ".join(algos) + " |"
+    lines = [header, "|" + "---|" * (len(algos) + 1)]
+    for task in tasks:
+        cells = []
+        for algo in algos:
+            success = [float(r["success"]) for r in runs if r["task"] == task and r["algo"] == algo]
+            if not success:
+                cells.append("–")
+                continue
+            low, high = bootstrap_ci(success, iqm, rng)
+            cells.append(f"{int(sum(success))}/{len(success)} · IQM {iqm(success):.2f} [{low:.2f}, {high:.2f}]")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(runs: list[dict[str, Any]], tasks: list[str], algos: list[str], path: Path) -> None:
+    """Mean greedy success over seeds against training steps, one panel per task."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(4 * len(tasks), 3.4))
+    axes = figure.subplots(1, len(tasks), squeeze=False)[0]
+    for axis, task in zip(axes, tasks):
+        for algo in algos:
+            curves = [r["curve"] for r in runs if r["task"] == task and r["algo"] == algo and r["curve"]]
+            if curves:
+                steps = [s for s, _ in curves[0]]
+                axis.plot(steps, np.mean([[float(v) for _, v in c] for c in curves], axis=0), label=algo)
+        axis.set_title(task)
+        axis.set_xlabel("steps")
+        axis.set_ylim(-0.05, 1.05)
+    axes[0].set_ylabel("greedy success (share of seeds)")
+    axes[-1].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
+    parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench_general"))
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"command: python {' '.join(sys.argv)}", flush=True)
+    jobs = [(t, a, s, args.kwargs) for t in args.tasks for a in args.algos for s in range(args.seeds)]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        runs = list(pool.map(run_one, jobs))
+    (args.out / "bench_general.json").write_text(json.dumps(dict(kwargs=args.kwargs, runs=runs), indent=1))
+    print(summarise(runs, args.tasks, args.algos))
+    seconds = {a: np.median([r["seconds"] for r in runs if r["algo"] == a]) for a in args.algos}
+    print("median seconds per run: " + ", ".join(f"{a} {s:.0f}" for a, s in seconds.items()))
+    plot(runs, args.tasks, args.algos, args.out / "bench_general_curves.png")
+    print(f"wrote {args.out / 'bench_general.json'} and {args.out / 'bench_general_curves.png'}")
+
+
+if __name__ == "__main__":
+    main()
