@@ -57,14 +57,14 @@ TASKS: dict[str, Task] = {
 ALGOS = ("SelfReflectAC", "SelfReflectAC, no reflection", "A2C", "PPO", "DQN")
 
 
-def make_model(algo: str, env: gym.Env, seed: int, kwargs: dict[str, Any]):
-    """An algorithm with its defaults (``kwargs`` on top, for SelfReflectAC) and its callback."""
+def make_model(algo: str, env: gym.Env, seed: int, kwargs: dict[str, Any], reflection: dict[str, Any]):
+    """An algorithm with its defaults (``kwargs`` and ``reflection`` on top, for SelfReflectAC) and its callback."""
     from stable_baselines3 import A2C, DQN, PPO
 
     from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
 
     if algo.startswith("SelfReflectAC"):
-        callback = None if "no reflection" in algo else SelfReflectionCallback()
+        callback = None if "no reflection" in algo else SelfReflectionCallback(**reflection)
         return SelfReflectAC("BlendedPolicy", env, seed=seed, **kwargs), callback
     return {"A2C": A2C, "PPO": PPO, "DQN": DQN}[algo]("MlpPolicy", env, seed=seed, device="cpu"), None
 
@@ -86,17 +86,17 @@ def greedy_success(model, env: gym.Env, task: Task) -> bool:
     return True
 
 
-def run_one(job: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
+def run_one(job: tuple[str, str, int, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
     """Train one (task, algorithm, seed) and evaluate it greedily at 10 points and at the end."""
     import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
     th.set_num_threads(1)
-    task_name, algo, seed, kwargs = job
+    task_name, algo, seed, kwargs, reflection_kwargs = job
     task = TASKS[task_name]
     env = gym.make(task.env_id, **task.env_kwargs)
     eval_env = gym.make(task.env_id, **task.env_kwargs)
-    model, reflection = make_model(algo, env, seed, kwargs)
+    model, reflection = make_model(algo, env, seed, kwargs, reflection_kwargs)
     curve: list[tuple[int, bool]] = []
     every = task.steps // 10
 
@@ -160,14 +160,16 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
     parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")
+    parser.add_argument("--reflection", type=json.loads, default={}, help="SelfReflectionCallback arguments (JSON)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_general"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
-    jobs = [(t, a, s, args.kwargs) for t in args.tasks for a in args.algos for s in range(args.seeds)]
+    jobs = [(t, a, s, args.kwargs, args.reflection) for t in args.tasks for a in args.algos for s in range(args.seeds)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         runs = list(pool.map(run_one, jobs))
-    (args.out / "bench_general.json").write_text(json.dumps(dict(kwargs=args.kwargs, runs=runs), indent=1))
+    record = dict(kwargs=args.kwargs, reflection=args.reflection, runs=runs)
+    (args.out / "bench_general.json").write_text(json.dumps(record, indent=1))
     print(summarise(runs, args.tasks, args.algos))
     seconds = {a: np.median([r["seconds"] for r in runs if r["algo"] == a]) for a in args.algos}
     print("median seconds per run: " + ", ".join(f"{a} {s:.0f}" for a, s in seconds.items()))

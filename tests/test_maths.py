@@ -371,3 +371,35 @@ def test_reward_scaler_and_feature_statistics_match_numpy() -> None:
         stats.update(th.as_tensor(sample))
     np.testing.assert_allclose(stats.mean.numpy(), samples.mean(axis=0), rtol=1e-12)
     np.testing.assert_allclose(stats.var.numpy(), samples.var(axis=0, ddof=1), rtol=1e-10)
+
+
+def test_winner_head_reads_the_taken_unit_and_acts_on_what_the_critic_values() -> None:
+    env = ScriptedFeatureEnv(*scripted_episode(seed=9))
+    kwargs = dict(critic_head="winner", critic_activation="linear", critic_bias=True, actor_init_std=0.8)
+    model = make_model(env, policy_kwargs=kwargs)
+    policy = model.policy
+    with th.no_grad():
+        policy.critic_net.weight.copy_(th.tensor([[-1.0, 0.5, 2.0]]))
+        policy.critic_net.bias.fill_(0.3)
+    obs = th.as_tensor(env.features[:4])
+    q = policy.q_values(obs).detach().numpy()
+    w = np.array([-1.0, 0.5, 2.0])
+    np.testing.assert_array_equal(policy.winners(policy.q_values(obs)).numpy(), np.argmax(w * q, axis=1))
+    np.testing.assert_allclose(policy.predict_values(obs).detach().numpy(), (w * q).max(axis=1) + 0.3, rtol=1e-6)
+    taken = th.tensor([0, 1, 2, 0])
+    np.testing.assert_allclose(
+        policy.value_from_q(policy.q_values(obs), taken).detach().numpy(),
+        w[taken] * q[np.arange(4), taken] + 0.3,
+        rtol=1e-6,
+    )
+    # Through the algorithm: ∂V/∂θ_a = w_a Q_a (1 − Q_a) F on the taken row only, ∂V/∂w = Q_a on a, ∂V/∂b = 1.
+    model.exploration_rate = 0.0
+    action, value, grad_w, grad_theta = model._act_with_gradients(obs[:1], explore=False)
+    qa = q[0, action]
+    assert action == int(np.argmax(w * q[0])) and value == pytest.approx(w[action] * qa + 0.3, rel=1e-6)
+    expected_w = np.zeros(A + 1)
+    expected_w[action], expected_w[A] = qa, 1.0
+    np.testing.assert_allclose(grad_w.numpy(), expected_w, rtol=1e-6)
+    expected_theta = np.zeros((A, K))
+    expected_theta[action] = w[action] * qa * (1 - qa) * env.features[0]
+    np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), expected_theta, rtol=1e-5, atol=1e-8)

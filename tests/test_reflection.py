@@ -200,3 +200,30 @@ def test_cool_down_episodes_are_recorded_but_never_decided() -> None:
     assert [e.learned for e in model.episode_history] == [False, False]
     assert model.n_reflected == 0
     np.testing.assert_array_equal(parameters(model), start)
+
+
+def test_reflect_after_keeps_the_first_episodes_unreflected() -> None:
+    lengths = [90, 80, 70, 60, 50, 40]
+    assert decide(PaperRule(rewind_after=10), lengths) == [None, None, "reflect", "reflect", "reflect", "reflect"]
+    assert decide(PaperRule(rewind_after=10, reflect_after=4), lengths) == [None] * 4 + ["reflect", "reflect"]
+    with pytest.raises(ValueError, match="reflect_after"):
+        PaperRule(reflect_after=-2)
+
+
+def test_a_cool_down_episode_with_kept_traces_can_be_reflected_on_not_rewound() -> None:
+    model = model_on(episode_env(), learning_enabled=False, cooldown_learning_traces=True)
+    start = parameters(model)
+    model.learn(6)
+    assert np.array_equal(parameters(model), start), "a cool-down applies nothing"
+    learned = model.actor_learning_trace.clone()
+    assert model.decision_pending and learned.abs().sum() > 0
+    with pytest.raises(RuntimeError, match="cannot rewind a cool-down episode"):
+        model.rewind()
+    model.reflect()
+    np.testing.assert_allclose(
+        parameters(model)[: learned.numel()], start[: learned.numel()] + learned.numpy(), atol=1e-6
+    )
+    # The callback reflects on it when its rule says so, and never rewinds it.
+    model = model_on(episode_env(), learning_enabled=False, cooldown_learning_traces=True)
+    model.learn(12, callback=SelfReflectionCallback(decision_fn=lambda e, past: "rewind" if e.index else "reflect"))
+    assert [e.decision for e in model.episode_history] == ["reflect", None]

@@ -36,7 +36,8 @@ class BlendedPolicy(BasePolicy):
         for returns outside (0, 1))
     :param critic_head: ``"weighted"``: the critic reads every unit, Σ_i Q(i) w(i) (the paper);
         ``"winner"``: winner takes all in the critic too, it reads the unit of the action taken
-        (the greedy one when no action is given), Q(a) w(a)
+        (the greedy one when no action is given), Q(a) w(a); the winner is then the unit the
+        critic values most, argmax_i w(i) Q(i), so that a negative w(i) cannot invert the policy
     :param critic_bias: give the critic unit a bias b (V = σ(Σ_i Q(i) w(i) + b) or Σ_i Q(i) w(i) + b);
         ``None``: as ``with_bias``
     :param normalize_features: standardise the features F by their running mean and variance
@@ -173,10 +174,21 @@ class BlendedPolicy(BasePolicy):
         :return: the critic's V, shape (batch,)
         """
         if self.critic_head == "winner":
-            chosen = q_values.detach().argmax(dim=1) if actions is None else actions
+            chosen = self.winners(q_values) if actions is None else actions
             q_values = q_values * nn.functional.one_hot(chosen, self.n_actions).to(q_values)
         z = self.critic_net(q_values).squeeze(-1)
         return th.sigmoid(z) if self.critic_activation == "sigmoid" else z
+
+    def winners(self, q_values: th.Tensor) -> th.Tensor:
+        """
+        :param q_values: actor layer outputs, shape (batch, n_actions)
+        :return: the greedy actions, shape (batch,): argmax_i Q(i), or with the ``"winner"``
+            critic head argmax_i w(i) Q(i)
+        """
+        q_values = q_values.detach()
+        if self.critic_head == "winner":
+            q_values = q_values * self.critic_net.weight.detach()[0]
+        return q_values.argmax(dim=1)
 
     def forward(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -195,4 +207,4 @@ class BlendedPolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
         # Winner takes all; exploration is the algorithm's (ε-greedy), as in SB3's DQN.
-        return self.q_values(observation).argmax(dim=1)
+        return self.winners(self.q_values(observation))

@@ -342,7 +342,7 @@ class SelfReflectAC(BaseAlgorithm):
             action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor, learning)
         else:
             with th.no_grad():
-                action = int(self.policy.q_values(obs_tensor).argmax(dim=1).item())
+                action = int(self.policy.winners(self.policy.q_values(obs_tensor)).item())
 
         new_obs, rewards, dones, infos = self.env.step(np.array([action]))
         self.num_timesteps += 1
@@ -390,7 +390,7 @@ class SelfReflectAC(BaseAlgorithm):
         if explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
         else:
-            action = int(q_values.detach().argmax(dim=1).item())
+            action = int(self.policy.winners(q_values).item())
         if self.actor_update == "winner":
             # Same forward values, but the gradient reaches θ through the winning unit only.
             mask = nn.functional.one_hot(th.tensor([action]), self.policy.n_actions).to(q_values)
