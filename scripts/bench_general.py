@@ -165,9 +165,26 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
-    jobs = [(t, a, s, args.kwargs, args.reflection) for t in args.tasks for a in args.algos for s in range(args.seeds)]
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        runs = list(pool.map(run_one, jobs))
+    # Each finished run is appended at once, so a crash keeps what came before and a re-run resumes.
+    log = args.out / "runs.jsonl"
+    done = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
+    key = json.dumps([args.kwargs, args.reflection], sort_keys=True)
+    runs = [r for r in done if r["config"] == key and r["task"] in args.tasks and r["algo"] in args.algos]
+    finished = {(r["task"], r["algo"], r["seed"]) for r in runs}
+    jobs = [
+        (t, a, s, args.kwargs, args.reflection)
+        for t in args.tasks
+        for a in args.algos
+        for s in range(args.seeds)
+        if (t, a, s) not in finished
+    ]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool, log.open("a") as out:
+        for run in pool.map(run_one, jobs):
+            run["config"] = key
+            out.write(json.dumps(run) + "\n")
+            out.flush()
+            runs.append(run)
+    runs = [r for r in runs if r["seed"] < args.seeds]
     record = dict(kwargs=args.kwargs, reflection=args.reflection, runs=runs)
     (args.out / "bench_general.json").write_text(json.dumps(record, indent=1))
     print(summarise(runs, args.tasks, args.algos))

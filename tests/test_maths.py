@@ -373,7 +373,7 @@ def test_reward_scaler_and_feature_statistics_match_numpy() -> None:
     np.testing.assert_allclose(stats.var.numpy(), samples.var(axis=0, ddof=1), rtol=1e-10)
 
 
-def test_winner_head_reads_the_taken_unit_and_acts_on_what_the_critic_values() -> None:
+def test_winner_head_reads_the_taken_unit() -> None:
     env = ScriptedFeatureEnv(*scripted_episode(seed=9))
     kwargs = dict(critic_head="winner", critic_activation="linear", critic_bias=True, actor_init_std=0.8)
     model = make_model(env, policy_kwargs=kwargs)
@@ -384,8 +384,11 @@ def test_winner_head_reads_the_taken_unit_and_acts_on_what_the_critic_values() -
     obs = th.as_tensor(env.features[:4])
     q = policy.q_values(obs).detach().numpy()
     w = np.array([-1.0, 0.5, 2.0])
-    np.testing.assert_array_equal(policy.winners(policy.q_values(obs)).numpy(), np.argmax(w * q, axis=1))
-    np.testing.assert_allclose(policy.predict_values(obs).detach().numpy(), (w * q).max(axis=1) + 0.3, rtol=1e-6)
+    winners = np.argmax(q, axis=1)
+    np.testing.assert_array_equal(policy.winners(policy.q_values(obs)).numpy(), winners)
+    np.testing.assert_allclose(
+        policy.predict_values(obs).detach().numpy(), w[winners] * q[np.arange(4), winners] + 0.3, rtol=1e-6
+    )
     taken = th.tensor([0, 1, 2, 0])
     np.testing.assert_allclose(
         policy.value_from_q(policy.q_values(obs), taken).detach().numpy(),
@@ -396,7 +399,7 @@ def test_winner_head_reads_the_taken_unit_and_acts_on_what_the_critic_values() -
     model.exploration_rate = 0.0
     action, value, grad_w, grad_theta = model._act_with_gradients(obs[:1], explore=False)
     qa = q[0, action]
-    assert action == int(np.argmax(w * q[0])) and value == pytest.approx(w[action] * qa + 0.3, rel=1e-6)
+    assert action == int(np.argmax(q[0])) and value == pytest.approx(w[action] * qa + 0.3, rel=1e-6)
     expected_w = np.zeros(A + 1)
     expected_w[action], expected_w[A] = qa, 1.0
     np.testing.assert_allclose(grad_w.numpy(), expected_w, rtol=1e-6)

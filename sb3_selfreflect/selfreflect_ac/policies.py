@@ -36,8 +36,7 @@ class BlendedPolicy(BasePolicy):
         for returns outside (0, 1))
     :param critic_head: ``"weighted"``: the critic reads every unit, Σ_i Q(i) w(i) (the paper);
         ``"winner"``: winner takes all in the critic too, it reads the unit of the action taken
-        (the greedy one when no action is given), Q(a) w(a); the winner is then the unit the
-        critic values most, argmax_i w(i) Q(i), so that a negative w(i) cannot invert the policy
+        (the greedy one, the winner, when no action is given), Q(a) w(a)
     :param critic_bias: give the critic unit a bias b (V = σ(Σ_i Q(i) w(i) + b) or Σ_i Q(i) w(i) + b);
         ``None``: as ``with_bias``
     :param normalize_features: standardise the features F by their running mean and variance
@@ -182,13 +181,9 @@ class BlendedPolicy(BasePolicy):
     def winners(self, q_values: th.Tensor) -> th.Tensor:
         """
         :param q_values: actor layer outputs, shape (batch, n_actions)
-        :return: the greedy actions, shape (batch,): argmax_i Q(i), or with the ``"winner"``
-            critic head argmax_i w(i) Q(i)
+        :return: the greedy actions, the winners argmax_i Q(i), shape (batch,)
         """
-        q_values = q_values.detach()
-        if self.critic_head == "winner":
-            q_values = q_values * self.critic_net.weight.detach()[0]
-        return q_values.argmax(dim=1)
+        return q_values.detach().argmax(dim=1)
 
     def forward(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """

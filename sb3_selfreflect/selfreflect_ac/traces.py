@@ -31,34 +31,20 @@ HS_RELATIVE_GUARD = 1e-6
 _TINY_TD = 1e-12
 
 
-def beta_polak_ribiere(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
-    """
-    PR+: max(0, (g_t − g_{t−1})ᵀ g_t / g_{t−1}ᵀ g_{t−1}).
-
-    :param gradient: g_t (float64)
-    :param prev_gradient: g_{t−1}
-    :param prev_direction: p_{t−1} (unused by this rule)
-    :return: β_t
-    """
+def _over_previous_norm(numerator: float, prev_gradient: th.Tensor) -> float:
+    """numerator / ‖g_{t−1}‖², 0 when g_{t−1} = 0 (the first step of an episode)."""
     denominator = float(prev_gradient.dot(prev_gradient))
-    if denominator == 0.0:
-        return 0.0
-    return max(0.0, float((gradient - prev_gradient).dot(gradient)) / denominator)
+    return 0.0 if denominator == 0.0 else numerator / denominator
+
+
+def beta_polak_ribiere(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
+    """PR+: max(0, (g_t − g_{t−1})ᵀ g_t / g_{t−1}ᵀ g_{t−1}); arguments as for :func:`beta_hestenes_stiefel`."""
+    return max(0.0, _over_previous_norm(float((gradient - prev_gradient).dot(gradient)), prev_gradient))
 
 
 def beta_fletcher_reeves(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
-    """
-    FR: g_tᵀ g_t / g_{t−1}ᵀ g_{t−1}.
-
-    :param gradient: g_t (float64)
-    :param prev_gradient: g_{t−1}
-    :param prev_direction: p_{t−1} (unused by this rule)
-    :return: β_t
-    """
-    denominator = float(prev_gradient.dot(prev_gradient))
-    if denominator == 0.0:
-        return 0.0
-    return float(gradient.dot(gradient)) / denominator
+    """FR: g_tᵀ g_t / g_{t−1}ᵀ g_{t−1}; arguments as for :func:`beta_hestenes_stiefel`."""
+    return _over_previous_norm(float(gradient.dot(gradient)), prev_gradient)
 
 
 def beta_hestenes_stiefel(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
@@ -67,7 +53,7 @@ def beta_hestenes_stiefel(gradient: th.Tensor, prev_gradient: th.Tensor, prev_di
 
     :param gradient: g_t (float64)
     :param prev_gradient: g_{t−1}
-    :param prev_direction: p_{t−1}
+    :param prev_direction: p_{t−1} (HS only; PR and FR take it and ignore it)
     :return: β_t
     """
     change = gradient - prev_gradient

@@ -1,0 +1,72 @@
+"""
+One SelfReflectAC run on a task of bench_general.py, traced every 10 % of its steps: ε, episodes,
+mean training return of the last 50 episodes, mean |δ|, the critic's w and b, V and Q at the
+start state, reflect/rewind counts and whether the greedy policy succeeds.
+
+    python scripts/diagnose_general.py FrozenLake-4x4 --seed 0 --kwargs '{"kappa": 2.0}'
+"""
+
+import argparse
+import json
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from bench_general import TASKS, greedy_success
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+
+
+class Trace(BaseCallback):
+    """Prints the run's state every ``every`` steps."""
+
+    def __init__(self, every: int, eval_env: gym.Env, task_name: str) -> None:
+        super().__init__()
+        self.every, self.eval_env, self.task = every, eval_env, TASKS[task_name]
+        self.td_errors: list[float] = []
+
+    def _on_step(self) -> bool:
+        self.td_errors.append(abs(self.locals.get("td_error", 0.0)))
+        if self.num_timesteps % self.every:
+            return True
+        model = self.model
+        policy = model.policy
+        observation, _ = self.eval_env.reset(seed=0)
+        with th.no_grad():
+            obs = model._obs_tensor(observation)
+            value, q = float(policy.predict_values(obs).item()), policy.q_values(obs).numpy().ravel()
+        bias = policy.critic_net.bias
+        returns = [e.episode_return for e in model.episode_history[-50:]] or [float("nan")]
+        print(
+            f"{self.num_timesteps:7d} eps {model.exploration_rate:.2f} episodes {len(model.episode_history):5d} "
+            f"return(50) {np.mean(returns):8.2f} |td| {np.mean(self.td_errors[-1000:]):.3f} "
+            f"w {np.round(policy.critic_net.weight.detach().numpy().ravel(), 2)} "
+            f"b {None if bias is None else round(float(bias), 2)} V0 {value:.2f} Q0 {np.round(q, 3)} "
+            f"reflected {model.n_reflected} rewound {model.n_rewound} "
+            f"greedy {greedy_success(model, self.eval_env, self.task)}",
+            flush=True,
+        )
+        return True
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("task", choices=list(TASKS))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")
+    parser.add_argument("--reflection", type=json.loads, default={}, help="SelfReflectionCallback arguments (JSON)")
+    parser.add_argument("--no-reflection", action="store_true")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    task = TASKS[args.task]
+    env, eval_env = (gym.make(task.env_id, **task.env_kwargs) for _ in range(2))
+    model = SelfReflectAC("BlendedPolicy", env, seed=args.seed, **args.kwargs)
+    callbacks: list[BaseCallback] = [Trace(task.steps // 10, eval_env, args.task)]
+    if not args.no_reflection:
+        callbacks.append(SelfReflectionCallback(**args.reflection))
+    model.learn(task.steps, callback=callbacks)
+
+
+if __name__ == "__main__":
+    main()
