@@ -36,13 +36,13 @@ class Trace(BaseCallback):
         with th.no_grad():
             obs = model._obs_tensor(observation)
             value, q = float(policy.predict_values(obs).item()), policy.q_values(obs).numpy().ravel()
-        bias = policy.critic_net.bias
+            bias = None if policy.critic_net.bias is None else float(policy.critic_net.bias.detach())
         returns = [e.episode_return for e in model.episode_history[-50:]] or [float("nan")]
         print(
             f"{self.num_timesteps:7d} eps {model.exploration_rate:.2f} episodes {len(model.episode_history):5d} "
             f"return(50) {np.mean(returns):8.2f} |td| {np.mean(self.td_errors[-1000:]):.3f} "
             f"w {np.round(policy.critic_net.weight.detach().numpy().ravel(), 2)} "
-            f"b {None if bias is None else round(float(bias), 2)} V0 {value:.2f} Q0 {np.round(q, 3)} "
+            f"b {None if bias is None else round(bias, 2)} V0 {value:.2f} Q0 {np.round(q, 3)} "
             f"reflected {model.n_reflected} rewound {model.n_rewound} "
             f"greedy {greedy_success(model, self.eval_env, self.task)}",
             flush=True,
