@@ -66,6 +66,10 @@ def test_reproduce_paper_script_flags(tmp_path) -> None:
         check=False,
     )
     assert run.returncode == 0 and "--seed" in run.stdout and "--json" in run.stdout and "--world" in run.stdout
+    command = subprocess.run(
+        [sys.executable, "-m", "sb3_selfreflect", "paper", "--help"], capture_output=True, text=True, check=False
+    )
+    assert command.returncode == 0 and command.stdout == run.stdout  # one parser: the script is an alias
 
 
 def test_world_overrides_are_read_as_yaml_and_checked() -> None:
