@@ -353,14 +353,8 @@ class SelfReflectAC(BaseAlgorithm):
         self._check_finite(reward, new_obs, info.get("terminal_observation"))
 
         if tracing:
-            if done and not truncated:
-                next_value = 0.0
-            else:
-                next_obs = info["terminal_observation"] if done else new_obs
-                with th.no_grad():
-                    next_value = float(self.policy.predict_values(self._obs_tensor(next_obs)).item())
-            learned_reward = self.reward_scaler.scale(reward) if self.scale_rewards else reward
-            td_error = learned_reward + self.gamma * next_value - value
+            next_obs = None if done and not truncated else (info["terminal_observation"] if done else new_obs)
+            td_error = self._td_error(reward, value, next_obs)
             self._update(critic_gradient, actor_gradient, td_error, apply=learning)
 
         self._episode_length += 1
@@ -376,6 +370,15 @@ class SelfReflectAC(BaseAlgorithm):
         if done and log_interval and self._episode_num % log_interval == 0:
             self.dump_logs()
         return continue_training
+
+    def _td_error(self, reward: float, value: float, next_obs: Any) -> float:
+        """δ = r + γ V(s') − V(s), with V(s') = 0 when the episode terminated (``next_obs`` None)."""
+        next_value = 0.0
+        if next_obs is not None:
+            with th.no_grad():
+                next_value = float(self.policy.predict_values(self._obs_tensor(next_obs)).item())
+        learned_reward = self.reward_scaler.scale(reward) if self.scale_rewards else reward
+        return learned_reward + self.gamma * next_value - value
 
     def _exploration_now(self) -> float:
         """ε of this step: by episodes (``exploration_episodes``) or by the step schedule."""
