@@ -148,12 +148,10 @@ def a2c_wall_clock(repeats: int) -> list[float]:
 
 
 def pictures(runs: list[dict[str, Any]], out: Path, env_kwargs: dict[str, Any]) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axis = plt.subplots(figsize=(7, 4))
+    figure = Figure(figsize=(7, 4))
+    axis = figure.subplots()
     for run in runs:
         if run["algo"] != "a2c" or not run["curve"]:
             continue
@@ -167,7 +165,6 @@ def pictures(runs: list[dict[str, Any]], out: Path, env_kwargs: dict[str, Any]) 
     axis.legend()
     figure.tight_layout()
     figure.savefig(out / "sonar_car_learning_curves.png", dpi=110)
-    plt.close(figure)
     best = max((r for r in runs if r["algo"] == "a2c"), key=lambda r: r["success"])
     env = gym.make("SonarCar-v0", **{**env_kwargs, "map_seed": best["maps"][0]}, render_mode="rgb_array")
     env.reset(seed=0)

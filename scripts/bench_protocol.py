@@ -132,12 +132,10 @@ def markdown(rows: list[dict[str, Any]]) -> str:
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(1, 2, figsize=(12, 5))
+    figure = Figure(figsize=(12, 5))
+    axes = figure.subplots(1, 2)
     positions = np.arange(len(rows))
     for axis, key, label in ((axes[0], "success", "cool-down success (IQM)"), (axes[1], "spl", "cool-down SPL (IQM)")):
         values = np.array([r[f"{key}_iqm"] for r in rows])
@@ -151,7 +149,6 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     figure.suptitle("VisualHoming-v0, paper's protocol (30 training + 5 cool-down episodes), 95 % bootstrap CIs")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
-    plt.close(figure)
 
 
 def main() -> None:
