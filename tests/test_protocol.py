@@ -24,11 +24,13 @@ SHORT = dict(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", ["selfreflect_ac", "a2c"])
-def test_protocol_writes_records_stages_figures_and_logs(tmp_path, algo: str) -> None:
+def test_protocol_writes_records_stages_figures_and_logs(tmp_path, capsys, algo: str) -> None:
     reflection = {} if algo == "selfreflect_ac" else None
-    result = run_protocol(
-        ProtocolConfig(seed=1, algo=algo, reflection_kwargs=reflection, **SHORT), tmp_path, verbose=False
-    )
+    result = run_protocol(ProtocolConfig(seed=1, algo=algo, reflection_kwargs=reflection, **SHORT), tmp_path)
+    shown = capsys.readouterr()
+    assert "[1/3] goal views, exploratory run (80 images), feature fit" in shown.err
+    assert "episodes: 100%" in shown.err and "5/5" in shown.err and "last: cooldown" in shown.err
+    assert "stage 3: cool-down" in shown.out
     records = result["records"]
     assert [r["phase"] for r in records] == ["train"] * 3 + ["cooldown"] * 2
     assert [r["episode"] for r in records] == [1, 2, 3, 4, 5]

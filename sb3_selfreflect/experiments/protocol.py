@@ -4,6 +4,7 @@ deep features, 30 training episodes with self-reflection, 5 cool-down episodes w
 """
 
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -16,6 +17,7 @@ from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.monitor import Monitor
+from tqdm import tqdm
 
 import envs  # noqa: F401  (registers VisualHoming-v0)
 from envs.visual_homing import VisualHomingEnv
@@ -106,12 +108,24 @@ class ProtocolConfig:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
 
 
-class EpisodeRecorder(BaseCallback):
-    """Keeps an :class:`EpisodeRecord` with the ground truth of every training episode, and logs it."""
+def show_episode(progress: tqdm, record: EpisodeRecord) -> None:
+    """Advance the progress bar by one episode and show how it ended."""
+    progress.update(1)
+    progress.set_postfix_str(f"last: {record.phase} {record.length} steps, {'home' if record.success else 'not home'}")
 
-    def __init__(self) -> None:
+
+class EpisodeRecorder(BaseCallback):
+    """
+    Keeps an :class:`EpisodeRecord` with the ground truth of every training episode, logs it, and
+    shows it on ``progress``.
+
+    :param progress: the protocol's progress bar
+    """
+
+    def __init__(self, progress: tqdm) -> None:
         super().__init__()
         self.records: list[EpisodeRecord] = []
+        self.progress = progress
 
     def _on_step(self) -> bool:
         if self.locals["dones"][0]:
@@ -125,6 +139,7 @@ class EpisodeRecorder(BaseCallback):
                 keep=GROUND_TRUTH_KEYS,
             )
             self.records.append(record)
+            show_episode(self.progress, record)
             self.logger.record("protocol/steps", float(record.length))
             self.logger.record("protocol/success", float(record.success))
             self.logger.record("protocol/deep_nrb", float(record.end_info["deep_nrb"]))
@@ -143,8 +158,10 @@ def make_model(
     return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)
 
 
-def cooldown(model: BaseAlgorithm, env: gym.Env, episodes: int, first_index: int) -> list[EpisodeRecord]:
-    """The cool-down: ``episodes`` episodes of the greedy policy, with no learning."""
+def cooldown(
+    model: BaseAlgorithm, env: gym.Env, episodes: int, first_index: int, progress: tqdm
+) -> list[EpisodeRecord]:
+    """The cool-down: ``episodes`` episodes of the greedy policy, with no learning, shown on ``progress``."""
     records = []
     for episode in range(episodes):
         observation, info = env.reset()
@@ -155,6 +172,7 @@ def cooldown(model: BaseAlgorithm, env: gym.Env, episodes: int, first_index: int
         records.append(
             EpisodeRecord.from_info(first_index + episode, info, truncated, learned=False, keep=GROUND_TRUTH_KEYS)
         )
+        show_episode(progress, records[-1])
     return records
 
 
@@ -166,7 +184,8 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
 
     :param config: what to run
     :param out_dir: folder for the results (created)
-    :param verbose: print the per-episode table and the stage averages
+    :param verbose: show the phases and a progress bar over the episodes (stderr), then print the
+        per-episode table and the stage averages
     :return: the JSON document written to ``episodes.json``
     """
     out = Path(out_dir)
@@ -176,13 +195,20 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     world = gym.make("VisualHoming-v0", max_episode_steps=config.max_episode_steps, **world_kwargs)
     world.reset(seed=config.seed)
     assert isinstance(world.unwrapped, VisualHomingEnv)
+    if verbose:
+        images = config.fit.exploration_images
+        print(f"[1/3] goal views, exploratory run ({images} images), feature fit", file=sys.stderr, flush=True)
     features = fit_features(world.unwrapped, config.fit, config.seed)
     features.save(out / "features.npz")
     prepared = time.perf_counter()
 
     env = Monitor(VisualGoalWrapper(world, features, config.reward_kwargs))
     model = make_model(config, env, features, str(out / "tensorboard"))
-    recorder = EpisodeRecorder()
+    if verbose:
+        print(f"[2/3] {config.training_episodes} training episodes, [3/3] cool-down", file=sys.stderr, flush=True)
+    total = config.training_episodes + config.cooldown_episodes
+    progress = tqdm(total=total, desc="episodes", unit="ep", disable=not verbose, file=sys.stderr)
+    recorder = EpisodeRecorder(progress)
     callbacks: list[BaseCallback] = [recorder, StopTrainingOnMaxEpisodes(config.training_episodes)]
     if config.reflection_kwargs is not None:
         callbacks.append(SelfReflectionCallback(**config.reflection_kwargs))
@@ -198,7 +224,8 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
             record.decision = episode.decision
     model.save(out / "model.zip")
     trained = time.perf_counter()
-    records += cooldown(model, env, config.cooldown_episodes, len(records))
+    records += cooldown(model, env, config.cooldown_episodes, len(records), progress)
+    progress.close()
     env.close()
 
     stages = stage_summary(records, config.training_episodes)
