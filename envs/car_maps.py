@@ -4,7 +4,6 @@ maps, seeded random maps, and user maps drawn as YAML/JSON or as a PNG picture.
 """
 
 import json
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,23 +72,16 @@ class CarMap:
         return image.astype(bool)
 
     def connected(self, clearance: float) -> bool:
-        """Whether a body of radius ``clearance`` can travel from start to target (grid search)."""
-        blocked = self.raster(walls=True, inflate=clearance)
-        rows, columns = blocked.shape
-        cell = lambda p: (min(int(p[1] / GRID), rows - 1), min(int(p[0] / GRID), columns - 1))  # noqa: E731
-        start, goal = cell(self.start), cell(self.target)
-        if blocked[start] or blocked[goal]:
+        """Whether a body of radius ``clearance`` can travel from start to target (4-connected grid cells)."""
+        free = ~self.raster(walls=True, inflate=clearance)
+        rows, columns = free.shape
+        start, goal = (
+            (min(int(y / GRID), rows - 1), min(int(x / GRID), columns - 1)) for x, y in (self.start[:2], self.target)
+        )
+        if not (free[start] and free[goal]):
             return False
-        seen, queue = {start}, deque([start])
-        while queue:
-            r, c = queue.popleft()
-            if (r, c) == goal:
-                return True
-            for nr, nc in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
-                if 0 <= nr < rows and 0 <= nc < columns and not blocked[nr, nc] and (nr, nc) not in seen:
-                    seen.add((nr, nc))
-                    queue.append((nr, nc))
-        return False
+        _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
+        return bool(labels[start] == labels[goal])
 
 
 def _box_corners(cx: float, cy: float, hl: float, hw: float, angle: float) -> np.ndarray:

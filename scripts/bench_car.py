@@ -120,8 +120,9 @@ def train_and_evaluate(job: tuple[str, str, int, dict[str, Any], list[int], int]
     return dict(algo=algo, seed=seed, success=success, seconds=seconds, curve=curve, paths=paths, maps=map_seeds)
 
 
-def raw_speed(steps: int, repeats: int) -> list[float]:
-    env = gym.make("SonarCar-v0", map="obstacles")
+def raw_speed(steps: int, repeats: int, car_map: str = "obstacles") -> list[float]:
+    """Steps per second with random actions, resets included (``car_map="random"``: a new map each reset)."""
+    env = gym.make("SonarCar-v0", map=car_map)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     rates = []
@@ -191,6 +192,11 @@ def main() -> None:
     print(
         f"(1) raw steps/s, random actions, obstacles map: median {statistics.median(rates):.0f} (min {min(rates):.0f})"
     )
+    random_rates = raw_speed(20_000, 5, "random")
+    print(
+        f"    random maps, a new one at each reset, resets included: median {statistics.median(random_rates):.0f} "
+        f"(min {min(random_rates):.0f})"
+    )
     times = a2c_wall_clock(3)
     print(
         f"(2) A2C 10K steps wall-clock (a2c.yml, 8 envs): median {statistics.median(times):.1f} s "
@@ -219,7 +225,7 @@ def main() -> None:
         print(f"(4) u_trap, {args.u_trap_steps} steps, {algo}: success {trap} (3 training seeds)")
     pictures(held_out, args.out, entry["env_kwargs"])
     slim = [{k: v for k, v in r.items() if k != "paths"} for r in runs]
-    record = dict(raw=rates, a2c_10k=times, random=random_walk, steer=steer, runs=slim)
+    record = dict(raw=rates, raw_random_maps=random_rates, a2c_10k=times, random=random_walk, steer=steer, runs=slim)
     (args.out / "bench_car.json").write_text(json.dumps(record, indent=2))
     print(f"wrote {args.out / 'bench_car.json'}, sonar_car_learning_curves.png, sonar_car_trajectory.png")
 

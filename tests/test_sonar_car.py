@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
-from envs.car_maps import BUILTIN_MAPS, CarMap, load_map, random_map, save_png
+from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, load_map, random_map, save_png
 from envs.sonar_car import SonarCarEnv
 
 
@@ -140,6 +140,39 @@ def test_random_maps_are_seeded_and_connected() -> None:
     assert len(names) == 5
     fixed = gym.make("SonarCar-v0", map="random", map_seed=1_000_003)
     assert {fixed.reset(seed=s)[1]["map"] for s in range(3)} == {"random:1000003"}
+
+
+def test_connectivity_matches_a_breadth_first_search() -> None:
+    def reachable(car_map: CarMap, clearance: float) -> bool:
+        free = ~car_map.raster(walls=True, inflate=clearance)
+        rows, columns = free.shape
+        start, goal = (
+            (min(int(y / GRID), rows - 1), min(int(x / GRID), columns - 1))
+            for x, y in (car_map.start[:2], car_map.target)
+        )
+        seen, frontier = {start}, [start]
+        while frontier and free[start]:
+            r, c = frontier.pop()
+            for cell in ((r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+                if 0 <= cell[0] < rows and 0 <= cell[1] < columns and free[cell] and cell not in seen:
+                    seen.add(cell)
+                    frontier.append(cell)
+        return free[goal] and goal in seen
+
+    wall_across = CarMap((8.0, 6.0), ((4.0, 0.0, 4.0, 6.0, 0.15),), (), (1.0, 3.0, 0.0), (7.0, 3.0), "across")
+    with_gap = CarMap((8.0, 6.0), ((4.0, 0.0, 4.0, 5.0, 0.15),), (), (1.0, 3.0, 0.0), (7.0, 3.0), "gap")
+    assert not wall_across.connected(0.25) and with_gap.connected(0.25) and not with_gap.connected(0.6)
+    for car_map in [wall_across, with_gap, *(random_map(seed) for seed in range(10))]:
+        for clearance in (0.25, 0.6):
+            assert car_map.connected(clearance) == reachable(car_map, clearance), (car_map.name, clearance)
+
+
+def test_random_map_resets_do_not_grow_the_simulation() -> None:
+    env = SonarCarEnv(map="random")
+    for seed in range(1000):
+        env.reset(seed=seed)
+        assert env.client.getNumBodies() == len(env.car_map.wall_boxes())
+    env.close()
 
 
 def test_u_trap_blocks_the_straight_line() -> None:
