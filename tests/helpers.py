@@ -49,12 +49,12 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
 def reference_beta(rule: str, g: np.ndarray, g_prev: np.ndarray, p_prev: np.ndarray) -> float:
     """
     β of eq. (7), written from the paper independently of sb3_selfreflect.selfreflect_ac.traces, with
-    the guards docs/ALGORITHM.md states: β = 0 for ‖g_{t−1}‖² ≤ 1e-6 ‖g_t‖² (PR, FR) and for an HS
+    the guards docs/ALGORITHM.md states: β = 0 for ‖g_{t−1}‖² ≤ 1e-12 (PR, FR) and for an HS
     denominator below 1e-6 of ‖g_t − g_{t−1}‖ ‖p_{t−1}‖.
     """
     if rule in ("FR", "PR"):
         den = g_prev @ g_prev
-        if den == 0.0 or den <= 1e-6 * (g @ g):
+        if den <= 1e-12:
             return 0.0
         return (g @ g) / den if rule == "FR" else max(0.0, ((g - g_prev) @ g) / den)
     den = (g - g_prev) @ p_prev

@@ -7,12 +7,11 @@ decays by γλ_t with λ_t = β_t / (γ |δ_t|) (or the paper's signed β_t / (�
 [0, λ_max] (unbounded, the implied λ_t is negative or far above 1 most of the time).
 ``docs/ALGORITHM.md`` writes the whole step out.
 
-β is computed in float64 from the float32 gradients. Its guards are relative to the norms the
-denominator is made of (``RELATIVE_GUARD``), so that they do not depend on the scale of the
-rewards or the features: for PR and FR a ‖g_{t−1}‖² below ``RELATIVE_GUARD`` ‖g_t‖² (the first
-step of an episode, or a previous TD error a thousand times smaller) gives β = 0; for HS, whose
-denominator (g_t − g_{t−1})ᵀ p_{t−1} is a difference of large terms, one within ``RELATIVE_GUARD``
+β is computed in float64 from the float32 gradients. For PR and FR a ‖g_{t−1}‖² ≤ 1e−12 (the
+first step of an episode) gives β = 0, as before; for HS, whose denominator
+(g_t − g_{t−1})ᵀ p_{t−1} is a difference of large terms, one within ``RELATIVE_GUARD``
 ‖g_t − g_{t−1}‖ ‖p_{t−1}‖ is rounding noise and gives β = 0 (a steepest-descent restart).
+A relative guard for PR and FR too was measured (``docs/BENCHMARKS.md``) and not kept yet.
 """
 
 from collections.abc import Callable
@@ -26,29 +25,29 @@ LambdaDenominator = Literal["abs", "signed"]
 TRACE_MODES: tuple[str, ...] = ("accumulating", "conjugate")
 LAMBDA_DENOMINATORS: tuple[str, ...] = ("abs", "signed")
 
-# The float32 gradients carry ~1e-7 relative error; a denominator below this share of the norms it
-# is made of cannot be told from zero.
+# The float32 gradients carry ~1e-7 relative error; an HS denominator below this share of the norms
+# it is made of cannot be told from zero.
 RELATIVE_GUARD = 1e-6
+# ‖g_{t−1}‖² below this is treated as zero by PR and FR.
+_TINY_NORM = 1e-12
 # |δ| below this is treated as this, so that λ_t = β_t / (γ|δ_t|) stays finite (then clipped).
 _TINY_TD = 1e-12
 
 
-def _over_previous_norm(numerator: float, gradient: th.Tensor, prev_gradient: th.Tensor) -> float:
-    """numerator / ‖g_{t−1}‖², 0 when ‖g_{t−1}‖² is below ``RELATIVE_GUARD`` ‖g_t‖² (or zero)."""
+def _over_previous_norm(numerator: float, prev_gradient: th.Tensor) -> float:
+    """numerator / ‖g_{t−1}‖², 0 when ‖g_{t−1}‖² ≤ 1e−12 (the first step of an episode)."""
     denominator = float(prev_gradient.dot(prev_gradient))
-    if denominator == 0.0 or denominator <= RELATIVE_GUARD * float(gradient.dot(gradient)):
-        return 0.0
-    return numerator / denominator
+    return 0.0 if denominator <= _TINY_NORM else numerator / denominator
 
 
 def beta_polak_ribiere(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
     """PR+: max(0, (g_t − g_{t−1})ᵀ g_t / g_{t−1}ᵀ g_{t−1}); arguments as for :func:`beta_hestenes_stiefel`."""
-    return max(0.0, _over_previous_norm(float((gradient - prev_gradient).dot(gradient)), gradient, prev_gradient))
+    return max(0.0, _over_previous_norm(float((gradient - prev_gradient).dot(gradient)), prev_gradient))
 
 
 def beta_fletcher_reeves(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
     """FR: g_tᵀ g_t / g_{t−1}ᵀ g_{t−1}; arguments as for :func:`beta_hestenes_stiefel`."""
-    return _over_previous_norm(float(gradient.dot(gradient)), gradient, prev_gradient)
+    return _over_previous_norm(float(gradient.dot(gradient)), prev_gradient)
 
 
 def beta_hestenes_stiefel(gradient: th.Tensor, prev_gradient: th.Tensor, prev_direction: th.Tensor) -> float:
