@@ -394,11 +394,12 @@ class SelfReflectAC(BaseAlgorithm):
             action = int(self._rng.integers(self.policy.n_actions))
         else:
             action = int(self.policy.winners(q_values).item())
+        taken = th.tensor([action], device=q_values.device)
         if self.actor_update == "winner":
             # Same forward values, but the gradient reaches θ through the winning unit only.
-            mask = nn.functional.one_hot(th.tensor([action]), self.policy.n_actions).to(q_values)
+            mask = nn.functional.one_hot(taken, self.policy.n_actions).to(q_values)
             q_values = q_values.detach() + mask * (q_values - q_values.detach())
-        value = self.policy.value_from_q(q_values, th.tensor([action], device=q_values.device))[0]
+        value = self.policy.value_from_q(q_values, taken)[0]
         gradients = th.autograd.grad(value, self._critic_params + self._actor_params)
         n_critic = len(self._critic_params)
         return action, float(value.item()), _flat(gradients[:n_critic]), _flat(gradients[n_critic:])
