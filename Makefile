@@ -14,7 +14,7 @@ $(STAMP): setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/python -m pip install --quiet -e ".[zoo,robot,test,lint]"
+	$(BIN)/python -m pip install --quiet -e ".[zoo,robot,bench,cluster,test,lint]"
 	touch $@
 
 install: $(STAMP)

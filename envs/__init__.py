@@ -14,5 +14,11 @@ from envs.visual_homing import VisualHomingEnv
 register(id="GridHoming-v0", entry_point="envs.grid_homing:GridHomingEnv", max_episode_steps=100)
 register(id="VisualHoming-v0", entry_point="envs.visual_homing:VisualHomingEnv", max_episode_steps=500)
 register(id="SonarCar-v0", entry_point="envs.sonar_car:SonarCarEnv", max_episode_steps=400)
+register(
+    id="SonarCarUTrap-v0",
+    entry_point="envs.sonar_car:SonarCarEnv",
+    kwargs={"map": "random_u_trap", "wall_mode": "block"},
+    max_episode_steps=400,
+)
 
 __all__ = ["GridHomingEnv", "SonarCarEnv", "VisualHomingEnv"]

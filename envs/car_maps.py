@@ -111,7 +111,10 @@ def builtin_map(name: str) -> CarMap:
     if name == "u_trap":
         walls = ((4.5, 1.6, 4.5, 4.4, 0.15), (2.8, 1.6, 4.5, 1.6, 0.15), (2.8, 4.4, 4.5, 4.4, 0.15))
         return CarMap(size, walls, (), start, (5.5, 3.0), name)
-    raise ValueError(f"map={name!r} is unknown; expected one of {BUILTIN_MAPS}, 'random', or a .yaml/.json/.png file")
+    raise ValueError(
+        f"map={name!r} is unknown; expected one of {BUILTIN_MAPS}, 'random', 'random_u_trap', "
+        "or a .yaml/.json/.png file"
+    )
 
 
 def random_map(seed: int, clearance: float = 0.25) -> CarMap:
@@ -141,6 +144,93 @@ def random_map(seed: int, clearance: float = 0.25) -> CarMap:
         if candidate.connected(clearance) and not candidate.raster(walls=False)[_cell(target, candidate)]:
             return candidate
     raise RuntimeError(f"no connected random map found for seed {seed}")
+
+
+@dataclass(frozen=True)
+class UTrap:
+    """
+    Where a U-trap map's U lies: its bottom's midpoint, the unit axis from the opening to the
+    bottom, its depth and inner width (metres).
+    """
+
+    bottom: tuple[float, float]
+    axis: tuple[float, float]
+    depth: float
+    width: float
+
+    def local(self, point: tuple[float, ...]) -> tuple[float, float]:
+        """``point`` in the U's frame: (along the axis from the bottom, across it)."""
+        dx, dy = point[0] - self.bottom[0], point[1] - self.bottom[1]
+        ax, ay = self.axis
+        return dx * ax + dy * ay, -dx * ay + dy * ax
+
+
+def u_trap_map(seed: int, clearance: float = 0.25, other_walls: bool = True) -> CarMap:
+    """
+    A random U-trap: a U of random depth, width, position and orientation, open toward the start,
+    with the target behind its bottom, so the straight line from the start runs into the bottom
+    and the way round leads back out of the U; optionally up to two other walls. Always connected
+    for a body of radius ``clearance``. The U's geometry is :func:`u_trap_of`.
+
+    :param seed: seed of the generator (the same seed, the same map)
+    :param clearance: radius the way round must admit, metres
+    :param other_walls: add 0–2 random walls away from the U
+    """
+    rng = np.random.default_rng(seed)
+    size = (8.0, 6.0)
+    thickness = 0.15
+    for _ in range(1000):
+        angle = rng.uniform(-np.pi, np.pi)
+        axis = np.array([np.cos(angle), np.sin(angle)])
+        across = np.array([-axis[1], axis[0]])
+        depth, width = rng.uniform(1.2, 2.2), rng.uniform(1.2, 2.4)
+        behind, before = rng.uniform(0.5, 1.0), rng.uniform(0.8, 1.8)
+        bottom = np.array([rng.uniform(0.5, size[0] - 0.5), rng.uniform(0.5, size[1] - 0.5)])
+        target = bottom + behind * axis
+        # The start faces the opening, off the axis by less than a third of the inner width.
+        start = bottom - (depth + before) * axis + rng.uniform(-width / 3, width / 3) * across
+        opening = bottom - depth * axis
+        corners = [bottom + side * width / 2 * across for side in (-1, 1)]
+        corners += [opening + side * width / 2 * across for side in (-1, 1)]
+        inside = all(0.5 <= q[0] <= size[0] - 0.5 and 0.5 <= q[1] <= size[1] - 0.5 for q in [*corners, start, target])
+        if not inside:
+            continue
+        heading = float(np.arctan2(*(target - start)[::-1]) + rng.uniform(-np.pi / 6, np.pi / 6))
+        u_walls = [(*corners[0], *corners[1], thickness), (*corners[0], *corners[2], thickness)]
+        u_walls.append((*corners[1], *corners[3], thickness))
+        walls: list[tuple[float, float, float, float, float]] = [
+            (float(x1), float(y1), float(x2), float(y2), t) for x1, y1, x2, y2, t in u_walls
+        ]
+        for _ in range(rng.integers(0, 3) if other_walls else 0):
+            x, y = rng.uniform(0.5, size[0] - 0.5), rng.uniform(0.5, size[1] - 0.5)
+            if np.hypot(*(np.array([x, y]) - (bottom + opening) / 2)) < depth + width:
+                continue  # keep the other walls clear of the U and its mouth
+            length, direction = rng.uniform(0.8, 2.0), rng.uniform(0, np.pi)
+            dx, dy = length / 2 * np.cos(direction), length / 2 * np.sin(direction)
+            walls.append((x - dx, y - dy, x + dx, y + dy, thickness))
+        pose = (float(start[0]), float(start[1]), heading)
+        candidate = CarMap(size, tuple(walls), (), pose, (float(target[0]), float(target[1])), f"u_trap:{seed}")
+        if candidate.connected(clearance) and _blocked(candidate, clearance):
+            return candidate
+    raise RuntimeError(f"no U-trap map found for seed {seed}")
+
+
+def u_trap_of(car_map: CarMap) -> UTrap:
+    """The U of a :func:`u_trap_map` map (its first three walls: bottom, then the two arms)."""
+    (bx1, by1, bx2, by2, _), (_, _, ox1, oy1, _) = car_map.walls[0], car_map.walls[1]
+    bottom = ((bx1 + bx2) / 2, (by1 + by2) / 2)
+    depth_vector = np.array([bx1 - ox1, by1 - oy1])
+    depth = float(np.hypot(*depth_vector))
+    axis = depth_vector / depth
+    return UTrap(bottom, (float(axis[0]), float(axis[1])), depth, float(np.hypot(bx2 - bx1, by2 - by1)))
+
+
+def _blocked(car_map: CarMap, clearance: float) -> bool:
+    """Whether the straight line from start to target crosses a wall (inflated by ``clearance``)."""
+    walls = car_map.raster(walls=True, inflate=clearance)
+    (x0, y0), (x1, y1) = car_map.start[:2], car_map.target
+    points = np.linspace(0.0, 1.0, 400)
+    return any(walls[_cell((x0 + t * (x1 - x0), y0 + t * (y1 - y0)), car_map)] for t in points)
 
 
 def _cell(point: tuple[float, ...], car_map: CarMap) -> tuple[int, int]:

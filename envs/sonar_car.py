@@ -1,6 +1,7 @@
 """SonarCar-v0: a constant-speed car steered by its heading from A to B, sensing walls with three sonars."""
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -10,12 +11,14 @@ import pybullet as p
 from gymnasium import spaces
 
 from envs.bullet import direct_client
-from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map
+from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map, u_trap_map
 from envs.topdown import TopDownCanvas
 
 WALL_MODES: tuple[str, ...] = ("slow", "block")
 # Training draws random maps from these seeds; held-out evaluation maps use seeds from the top of the range.
 RANDOM_MAP_SEEDS = (0, 1_000_000)
+# Families of seeded maps: a new one each reset, or the one of ``map_seed``.
+MAP_FAMILIES: dict[str, Callable[[int], CarMap]] = {"random": random_map, "random_u_trap": u_trap_map}
 
 
 class SonarCarEnv(gym.Env):
@@ -45,9 +48,12 @@ class SonarCarEnv(gym.Env):
 
     ## Starting State
     The map's start pose. Maps: ``"open"``, ``"obstacles"``, ``"corridor"``, ``"u_trap"`` (the
-    article's Fig. 9), ``"random"`` (a new seeded map each reset, drawn from seeds in
-    ``RANDOM_MAP_SEEDS``; ``map_seed`` fixes one), or the path of a ``.yaml``/``.json``/``.png``
-    file (see :func:`envs.car_maps.load_map`).
+    article's Fig. 9, one fixed layout), the families ``"random"`` (walls and sand) and
+    ``"random_u_trap"`` (a U of random size, position and orientation open toward the start, the
+    target behind its bottom, and up to two other walls: :func:`envs.car_maps.u_trap_map`; the id
+    ``SonarCarUTrap-v0``, which blocks at walls), a new seeded map of the family each reset, drawn
+    from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one), or the path of a
+    ``.yaml``/``.json``/``.png`` file (see :func:`envs.car_maps.load_map`).
 
     ## Episode End
     Terminated within ``target_radius`` of the target (with ``alternate_targets=True`` the start
@@ -59,7 +65,7 @@ class SonarCarEnv(gym.Env):
     ``heading``, ``on_sand``, ``touching_wall``, ``map`` (its name).
 
     :param map: map name or file
-    :param map_seed: seed of a fixed random map (with ``map="random"``)
+    :param map_seed: seed of one fixed map of a family (``map="random"`` or ``"random_u_trap"``)
     :param speed: metres per step
     :param turn_angle: degrees per turn action
     :param sonar_angles: degrees of the front, left and right sonars from the heading
@@ -115,7 +121,7 @@ class SonarCarEnv(gym.Env):
                 raise ValueError(f"{name}={value!r} must lie in [0, 1]")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
-        if map != "random" and map not in BUILTIN_MAPS and not Path(map).suffix:
+        if map not in MAP_FAMILIES and map not in BUILTIN_MAPS and not Path(map).suffix:
             builtin_map(map)  # raises the error that names the choices
         self.map_source, self.map_seed = map, map_seed
         self.speed, self.turn = speed, math.radians(turn_angle)
@@ -132,8 +138,8 @@ class SonarCarEnv(gym.Env):
         self.action_space = spaces.Discrete(3)
         self.client = direct_client()
         self._built: CarMap | None = None
-        if map == "random":
-            self._build(random_map(RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed))
+        if map in MAP_FAMILIES:
+            self._build(MAP_FAMILIES[map](RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed))
         else:
             self._build(builtin_map(map) if map in BUILTIN_MAPS else load_map(map))
         self.x, self.y, self.heading = self.car_map.start
@@ -224,8 +230,8 @@ class SonarCarEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
-        if self.map_source == "random" and self.map_seed is None:
-            self._build(random_map(int(self.np_random.integers(*RANDOM_MAP_SEEDS))))
+        if self.map_source in MAP_FAMILIES and self.map_seed is None:
+            self._build(MAP_FAMILIES[self.map_source](int(self.np_random.integers(*RANDOM_MAP_SEEDS))))
         self.x, self.y, self.heading = self.car_map.start
         self.target = self.car_map.target
         self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)

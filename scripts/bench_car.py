@@ -1,11 +1,17 @@
 """
-SonarCar-v0 with stock SB3 A2C: (1) raw steps/s with random actions, (2) A2C wall-clock for 10K
-steps, (3) success on 20 held-out random maps (seeds never drawn in training) after training with
-the hyperparameters of zoo_configs/a2c.yml, over several training seeds, (4) the U trap: A2C
-against RecurrentPPO (sb3-contrib, zoo_configs/ppo_lstm.yml). Writes learning curves and a
-trajectory picture.
+SonarCar with stock SB3 A2C: (1) raw steps/s with random actions, on a fixed map and on random
+maps with resets; (2) A2C wall-clock for 10K steps; (3) success on 20 held-out random maps (seeds
+never drawn in training) after training with zoo_configs/a2c.yml, per training seed; (4) the
+U-trap family (SonarCarUTrap-v0): success on 20 held-out U-trap maps per training seed, for A2C,
+A2C on 4 stacked frames (rl-zoo3's ``frame_stack``) and RecurrentPPO (sb3-contrib), with their
+SonarCarUTrap-v0 entries of zoo_configs/. Writes learning curves and trajectory pictures.
 
-    python scripts/bench_car.py --seeds 5 --out runs/bench_car
+    python scripts/bench_car.py --seeds 10 --u-seeds 10 --out runs/bench_car
+    python scripts/bench_car.py --only u_family --u-seeds 10 --out runs/bench_car
+
+Training jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process
+pool (docs/SCALING.md); each job's result is written under ``--out/jobs`` as it ends, so the same
+command again trains only what is missing.
 """
 
 import argparse
@@ -13,7 +19,6 @@ import json
 import statistics
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -21,11 +26,18 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-import envs  # noqa: F401  (registers the ids)
 from envs.sonar_car import RANDOM_MAP_SEEDS
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, report_failures, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
+SECTIONS = ("speed", "held_out", "u_family")
+# The U-trap family's learners: (rl-zoo3 algorithm, config file, frames stacked or None).
+U_FAMILY: dict[str, tuple[str, str, int | None]] = {
+    "A2C": ("a2c", "a2c.yml", None),
+    "A2C, 4 stacked frames": ("a2c", "a2c.yml", 4),
+    "RecurrentPPO": ("ppo_lstm", "ppo_lstm.yml", None),
+}
 
 
 def zoo_entry(algo_file: str, env_id: str) -> dict[str, Any]:
@@ -33,56 +45,65 @@ def zoo_entry(algo_file: str, env_id: str) -> dict[str, Any]:
     return dict(yaml.safe_load((ROOT / "zoo_configs" / algo_file).read_text())[env_id])
 
 
-def build(algo: str, entry: dict[str, Any], env_kwargs: dict[str, Any], seed: int):
-    """An SB3 model and its (normalised) training VecEnv, as rl-zoo3 would build them."""
+def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack: int | None = None):
+    """An SB3 model and its (normalised, frame-stacked) training VecEnv, as rl-zoo3 would build them."""
     import torch as th
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import A2C
     from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
     th.set_num_threads(1)
     entry = dict(entry)
-    for key in ("n_timesteps", "env_kwargs"):
-        entry.pop(key, None)
-    venv = make_vec_env("SonarCar-v0", n_envs=entry.pop("n_envs", 1), seed=seed, env_kwargs=env_kwargs)
+    env_kwargs = entry.pop("env_kwargs", None) or {}
+    entry.pop("n_timesteps", None)
+    frame_stack = entry.pop("frame_stack", frame_stack)
+    venv = make_vec_env(env_id, n_envs=entry.pop("n_envs", 1), seed=seed, env_kwargs=env_kwargs)
     if entry.pop("normalize", False):
         venv = VecNormalize(venv, gamma=entry.get("gamma", 0.99))
+    if frame_stack:
+        venv = VecFrameStack(venv, frame_stack)
     if "policy_kwargs" in entry:
         entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": th.nn})
     algorithm = {"a2c": A2C, "ppo_lstm": RecurrentPPO}[algo]
     return algorithm(env=venv, seed=seed, device="cpu", **entry), venv
 
 
-def evaluate(model, venv, env_kwargs: dict[str, Any], map_seeds: list[int]) -> tuple[float, list]:
-    """Deterministic success rate, one episode per map, with the training normalisation frozen."""
+def evaluate(model, venv, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int]) -> tuple[float, list]:
+    """
+    Deterministic success, one episode per map, through the training pipeline with its
+    normalisation frozen (and its frame stack, and the policy's memory, reset per map).
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize, unwrap_vec_normalize
+
+    normalize = unwrap_vec_normalize(venv)
     successes, paths = [], []
-    recurrent = model.__class__.__name__ == "RecurrentPPO"
     for map_seed in map_seeds:
-        env = gym.make("SonarCar-v0", **{**env_kwargs, "map_seed": map_seed})
-        obs, info = env.reset(seed=0)
-        state, start, path, done = None, np.ones(1, bool), [info["position"]], False
+        env = DummyVecEnv([lambda seed=map_seed: gym.make(env_id, **{**env_kwargs, "map_seed": seed})])
+        if normalize is not None:
+            env = VecNormalize(env, training=False, norm_reward=False, clip_obs=normalize.clip_obs)
+            env.obs_rms = normalize.obs_rms
+        if isinstance(venv, VecFrameStack):
+            env = VecFrameStack(env, venv.stacked_obs.n_stack)
+        env.seed(0)
+        obs = env.reset()
+        state, start, path, done = None, np.ones(1, bool), [env.get_attr("car_map")[0].start[:2]], False
         while not done:
-            normalised = venv.normalize_obs(obs) if hasattr(venv, "normalize_obs") else obs
-            if recurrent:
-                action, state = model.predict(normalised, state=state, episode_start=start, deterministic=True)
-                start = np.zeros(1, bool)
-            else:
-                action, _ = model.predict(normalised, deterministic=True)
-            obs, _, terminated, truncated, info = env.step(int(action))
-            path.append(info["position"])
-            done = terminated or truncated
-        successes.append(bool(info["is_success"]))
+            action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+            obs, _, dones, infos = env.step(action)
+            start, done = dones, bool(dones[0])
+            path.append(infos[0]["position"])
+        successes.append(bool(infos[0]["is_success"]))
         paths.append(path)
     return float(np.mean(successes)), paths
 
 
-def reference_success(policy: str, env_kwargs: dict[str, Any], map_seeds: list[int], seed: int) -> float:
-    """Success of a policy that learns nothing, one episode per map: what A2C must beat."""
+def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int], seed: int) -> float:
+    """Success of a policy that learns nothing, one episode per map: what a learner must beat."""
     rng = np.random.default_rng(seed)
     successes = []
     for map_seed in map_seeds:
-        env = gym.make("SonarCar-v0", **{**env_kwargs, "map_seed": map_seed})
+        env = gym.make(env_id, **{**env_kwargs, "map_seed": map_seed})
         obs, info = env.reset(seed=0)
         done = False
         while not done:
@@ -97,12 +118,15 @@ def reference_success(policy: str, env_kwargs: dict[str, Any], map_seeds: list[i
     return float(np.mean(successes))
 
 
-def train_and_evaluate(job: tuple[str, str, int, dict[str, Any], list[int], int]) -> dict[str, Any]:
+def train_and_evaluate(
+    variant: str, algo: str, algo_file: str, env_id: str, seed: int, map_seeds: list[int], frame_stack: int | None
+) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
-    algo, algo_file, seed, env_kwargs, map_seeds, steps = job
-    entry = zoo_entry(algo_file, "SonarCar-v0")
-    model, venv = build(algo, entry, env_kwargs, seed)
+    import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
+
+    entry = zoo_entry(algo_file, env_id)
+    model, venv = build(algo, entry, env_id, seed, frame_stack)
     curve: list[tuple[int, float]] = []
 
     class Curve(BaseCallback):
@@ -113,11 +137,13 @@ def train_and_evaluate(job: tuple[str, str, int, dict[str, Any], list[int], int]
             return True
 
     start = time.perf_counter()
-    model.learn(steps, callback=Curve())
+    model.learn(int(entry["n_timesteps"]), callback=Curve())
     seconds = time.perf_counter() - start
-    venv.training = False
-    success, paths = evaluate(model, venv, env_kwargs, map_seeds)
-    return dict(algo=algo, seed=seed, success=success, seconds=seconds, curve=curve, paths=paths, maps=map_seeds)
+    success, paths = evaluate(model, venv, env_id, entry.get("env_kwargs") or {}, map_seeds)
+    return dict(
+        variant=variant, env_id=env_id, algo=algo, seed=seed, steps=int(entry["n_timesteps"]), success=success,
+        seconds=seconds, curve=curve, paths=paths, maps=map_seeds,
+    )  # fmt: skip
 
 
 def raw_speed(steps: int, repeats: int, car_map: str = "obstacles") -> list[float]:
@@ -141,93 +167,137 @@ def a2c_wall_clock(repeats: int) -> list[float]:
     entry = zoo_entry("a2c.yml", "SonarCar-v0")
     times = []
     for seed in range(repeats):
-        model, _ = build("a2c", entry, entry["env_kwargs"], seed)
+        model, _ = build("a2c", entry, "SonarCar-v0", seed)
         start = time.perf_counter()
         model.learn(10_000)
         times.append(time.perf_counter() - start)
     return times
 
 
-def pictures(runs: list[dict[str, Any]], out: Path, env_kwargs: dict[str, Any]) -> None:
-    from matplotlib.figure import Figure
-
-    figure = Figure(figsize=(7, 4))
-    axis = figure.subplots()
+def learning_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> None:
+    """Training success (moving average over episodes) per run, coloured by variant."""
+    colours = dict(zip(U_FAMILY, ("tab:blue", "tab:orange", "tab:green")))
     for run in runs:
-        if run["algo"] != "a2c" or not run["curve"]:
+        if not run["curve"]:
             continue
         steps, success = np.array(run["curve"]).T
         window = max(1, len(success) // 20)
         smooth = np.convolve(success, np.ones(window) / window, mode="valid")
-        axis.plot(steps[window - 1 :], smooth, label=f"seed {run['seed']}")
+        label = (
+            run["variant"] if run["seed"] == min(r["seed"] for r in runs if r["variant"] == run["variant"]) else None
+        )
+        axis.plot(steps[window - 1 :], smooth, color=colours.get(run["variant"], "tab:blue"), alpha=0.6, label=label)
     axis.set_xlabel("environment steps")
     axis.set_ylabel("training success (moving average)")
-    axis.set_title("A2C on SonarCar-v0, random maps")
-    axis.legend()
-    figure.tight_layout()
-    figure.savefig(out / "sonar_car_learning_curves.png", dpi=110)
-    best = max((r for r in runs if r["algo"] == "a2c"), key=lambda r: r["success"])
-    env = gym.make("SonarCar-v0", **{**env_kwargs, "map_seed": best["maps"][0]}, render_mode="rgb_array")
-    env.reset(seed=0)
-    canvas = env.unwrapped
-    path = np.array(best["paths"][0])
-    canvas._trail, canvas._sonar_hits = [tuple(p) for p in path], []
-    canvas.x, canvas.y = path[-1]
-    canvas.heading = float(np.arctan2(*(path[-1] - path[-2])[::-1]))
+    axis.set_title(title)
+    axis.legend(fontsize=8)
+
+
+def trajectory(run: dict[str, Any], index: int, path: Path) -> None:
+    """The top-down picture of ``run``'s ``index``-th evaluation episode."""
     import cv2
 
-    cv2.imwrite(str(out / "sonar_car_trajectory.png"), cv2.cvtColor(env.render(), cv2.COLOR_RGB2BGR))
+    entry = zoo_entry(U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
+    kwargs = {**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]}
+    env = gym.make(run["env_id"], **kwargs, render_mode="rgb_array")
+    env.reset(seed=0)
+    canvas = env.unwrapped
+    points = np.array(run["paths"][index])
+    canvas._trail, canvas._sonar_hits = [tuple(q) for q in points], []
+    canvas.x, canvas.y = points[-1]
+    canvas.heading = float(np.arctan2(*(points[-1] - points[-2])[::-1]))
+    cv2.imwrite(str(path), cv2.cvtColor(env.render(), cv2.COLOR_RGB2BGR))
+
+
+def pictures(runs: list[dict[str, Any]], out: Path) -> None:
+    """Learning curves and the best run's trajectory on a held-out map it solved, per world."""
+    from matplotlib.figure import Figure
+
+    worlds = (
+        ("SonarCar-v0", "A2C on SonarCar-v0, random maps", "sonar_car"),
+        ("SonarCarUTrap-v0", "SonarCarUTrap-v0: a new U-trap each episode", "u_trap"),
+    )
+    for env_id, title, prefix in worlds:
+        mine = [r for r in runs if r["env_id"] == env_id]
+        if not mine:
+            continue
+        figure = Figure(figsize=(8, 4.5))
+        learning_curves(mine, figure.subplots(), title)
+        figure.tight_layout()
+        figure.savefig(out / f"{prefix}_learning_curves.png", dpi=110)
+        best = max(mine, key=lambda r: r["success"])
+        # Solved: ended before the 400-step truncation (a path of 401 points).
+        solved = [i for i, points in enumerate(best["paths"]) if len(points) < 401]
+        trajectory(best, solved[0] if solved else 0, out / f"{prefix}_trajectory.png")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seeds", type=int, default=10, help="training seeds on random maps (A2C)")
+    parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
+    parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
-    parser.add_argument("--u-trap-steps", type=int, default=50_000)
+    add_sweep_arguments(parser)
     args = parser.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    out = args.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
-    rates = raw_speed(20_000, 5)
-    print(
-        f"(1) raw steps/s, random actions, obstacles map: median {statistics.median(rates):.0f} (min {min(rates):.0f})"
-    )
-    random_rates = raw_speed(20_000, 5, "random")
-    print(
-        f"    random maps, a new one at each reset, resets included: median {statistics.median(random_rates):.0f} "
-        f"(min {min(random_rates):.0f})"
-    )
-    times = a2c_wall_clock(3)
-    print(
-        f"(2) A2C 10K steps wall-clock (a2c.yml, 8 envs): median {statistics.median(times):.1f} s "
-        f"(max {max(times):.1f} s)"
-    )
-    entry = zoo_entry("a2c.yml", "SonarCar-v0")
-    steps = int(entry["n_timesteps"])
-    jobs = [("a2c", "a2c.yml", seed, entry["env_kwargs"], HELD_OUT, steps) for seed in range(args.seeds)]
-    u_trap = {"map": "u_trap", "wall_mode": "block"}
-    for seed in range(3):
-        jobs.append(("a2c", "a2c.yml", 100 + seed, u_trap, [0], args.u_trap_steps))
-        jobs.append(("ppo_lstm", "ppo_lstm.yml", 100 + seed, u_trap, [0], args.u_trap_steps))
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        runs = list(pool.map(train_and_evaluate, jobs))
-    held_out = [r for r in runs if r["maps"] == HELD_OUT]
-    success = [r["success"] for r in held_out]
-    print(
-        f"(3) A2C, {steps} steps, success on 20 held-out random maps over {len(success)} seeds: median "
-        f"{statistics.median(success):.2f}, min {min(success):.2f}, max {max(success):.2f}; per seed {success}"
-    )
-    random_walk = [reference_success("random", entry["env_kwargs"], HELD_OUT, seed) for seed in range(3)]
-    steer = reference_success("steer", entry["env_kwargs"], HELD_OUT, 0)
-    print(f"    references on the same maps: random actions {random_walk} (3 seeds), steer to target {steer:.2f}")
-    for algo in ("a2c", "ppo_lstm"):
-        trap = [r["success"] for r in runs if r["maps"] == [0] and r["algo"] == algo]
-        print(f"(4) u_trap, {args.u_trap_steps} steps, {algo}: success {trap} (3 training seeds)")
-    pictures(held_out, args.out, entry["env_kwargs"])
-    slim = [{k: v for k, v in r.items() if k != "paths"} for r in runs]
-    record = dict(raw=rates, raw_random_maps=random_rates, a2c_10k=times, random=random_walk, steer=steer, runs=slim)
-    (args.out / "bench_car.json").write_text(json.dumps(record, indent=2))
-    print(f"wrote {args.out / 'bench_car.json'}, sonar_car_learning_curves.png, sonar_car_trajectory.png")
+    record: dict[str, Any] = {}
+    if "speed" in args.only:
+        record["raw"] = rates = raw_speed(20_000, 5)
+        print(
+            f"(1) raw steps/s, random actions, obstacles map: median {statistics.median(rates):.0f} "
+            f"(min {min(rates):.0f})"
+        )
+        record["raw_random_maps"] = rates = raw_speed(20_000, 5, "random")
+        print(
+            f"    random maps, a new one at each reset, resets included: median {statistics.median(rates):.0f} "
+            f"(min {min(rates):.0f})"
+        )
+        record["a2c_10k"] = times = a2c_wall_clock(3)
+        print(
+            f"(2) A2C 10K steps wall-clock (a2c.yml, 8 envs): median {statistics.median(times):.1f} s "
+            f"(max {max(times):.1f} s)"
+        )
+    jobs = []
+    if "held_out" in args.only:
+        for seed in range(args.seeds):
+            kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
+            jobs.append(Job(f"held_out/a2c/seed_{seed}", dict(kwargs, seed=seed, map_seeds=HELD_OUT)))
+    if "u_family" in args.only:
+        for variant, (algo, algo_file, frames) in U_FAMILY.items():
+            for seed in range(args.u_seeds):
+                kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")
+                key = f"u_family/{algo}{'_stack' + str(frames) if frames else ''}/seed_{seed}"
+                jobs.append(Job(key, dict(kwargs, frame_stack=frames, seed=seed, map_seeds=HELD_OUT)))
+    sweep = run_sweep(train_and_evaluate, jobs, out / "jobs", args.workers, args.backend, args.address)
+    runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
+    for env_id, number in (("SonarCar-v0", "(3)"), ("SonarCarUTrap-v0", "(4)")):
+        mine = [r for r in runs if r["env_id"] == env_id]
+        if not mine:
+            continue
+        entry = zoo_entry("a2c.yml", env_id)
+        walk = [reference_success("random", env_id, entry.get("env_kwargs") or {}, HELD_OUT, seed) for seed in range(3)]
+        steer = reference_success("steer", env_id, entry.get("env_kwargs") or {}, HELD_OUT, 0)
+        record[f"{env_id}_references"] = dict(random=walk, steer=steer)
+        print(
+            f"{number} {env_id}, success on 20 held-out maps (seeds {HELD_OUT[0]}..{HELD_OUT[-1]}) per training seed:"
+        )
+        for variant in dict.fromkeys(r["variant"] for r in mine):
+            success = [r["success"] for r in mine if r["variant"] == variant]
+            at_90 = sum(s >= 0.9 for s in success)
+            seconds = statistics.median(r["seconds"] for r in mine if r["variant"] == variant)
+            steps = next(r["steps"] for r in mine if r["variant"] == variant)
+            print(
+                f"    {variant:24s} {steps} steps: median {statistics.median(success):.2f}, min {min(success):.2f}, "
+                f"seeds >= 0.90: {at_90}/{len(success)}; per seed {success} [median {seconds:.0f} s]"
+            )
+        print(f"    references on the same maps: random actions {walk} (3 seeds), steer to target {steer:.2f}")
+    pictures(runs, out)
+    record["runs"] = [{k: v for k, v in r.items() if k != "paths"} for r in runs]
+    (out / "bench_car.json").write_text(json.dumps(record, indent=2))
+    print(f"wrote {out / 'bench_car.json'} and the pictures in {out}")
+    sys.exit(report_failures(sweep))
 
 
 if __name__ == "__main__":

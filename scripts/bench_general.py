@@ -10,13 +10,17 @@ greedy return ≥ 195), GridHoming-v0 (this project's world, sparse 0/1 goal).
     python scripts/bench_general.py --seeds 10 --workers 2 --out runs/bench_general
     python scripts/bench_general.py --seeds 3 --algos SelfReflectAC --tasks FrozenLake-4x4 \\
         --kwargs '{"kappa": 2.0}'       # one variant's hyperparameters, for experiments
+
+Jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process pool
+(docs/SCALING.md). Each run's result is written under ``--out/jobs/<configuration>/`` as it ends,
+so the same command again runs only what is missing.
 """
 
 import argparse
+import hashlib
 import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,8 +28,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-import envs  # noqa: F401  (registers GridHoming-v0)
-from sb3_selfreflect.experiments.statistics import bootstrap_ci, iqm
+from sb3_selfreflect.experiments import statistics
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, report_failures, run_sweep
 
 
 @dataclass(frozen=True)
@@ -86,13 +90,16 @@ def greedy_success(model, env: gym.Env, task: Task) -> bool:
     return True
 
 
-def run_one(job: tuple[str, str, int, dict[str, Any], dict[str, Any]]) -> dict[str, Any]:
+def run_one(
+    task_name: str, algo: str, seed: int, kwargs: dict[str, Any], reflection_kwargs: dict[str, Any]
+) -> dict[str, Any]:
     """Train one (task, algorithm, seed) and evaluate it greedily at 10 points and at the end."""
     import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
+    import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
+
     th.set_num_threads(1)
-    task_name, algo, seed, kwargs, reflection_kwargs = job
     task = TASKS[task_name]
     env = gym.make(task.env_id, **task.env_kwargs)
     eval_env = gym.make(task.env_id, **task.env_kwargs)
@@ -116,7 +123,6 @@ def run_one(job: tuple[str, str, int, dict[str, Any], dict[str, Any]]) -> dict[s
 
 def summarise(runs: list[dict[str, Any]], tasks: list[str], algos: list[str]) -> str:
     """A markdown table: per task and algorithm, solved seeds and the IQM [95 % CI] of success."""
-    rng = np.random.default_rng(0)
     header = "| task | " + " | ".join(algos) + " |"
     lines = [header, "|" + "---|" * (len(algos) + 1)]
     for task in tasks:
@@ -126,8 +132,7 @@ def summarise(runs: list[dict[str, Any]], tasks: list[str], algos: list[str]) ->
             if not success:
                 cells.append("–")
                 continue
-            low, high = bootstrap_ci(success, iqm, rng)
-            cells.append(f"{int(sum(success))}/{len(success)} · IQM {iqm(success):.2f} [{low:.2f}, {high:.2f}]")
+            cells.append(f"{int(sum(success))}/{len(success)} · IQM {statistics.iqm(success)}")
         lines.append(f"| {task} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -156,42 +161,37 @@ def plot(runs: list[dict[str, Any]], tasks: list[str], algos: list[str], path: P
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10)
-    parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
     parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")
     parser.add_argument("--reflection", type=json.loads, default={}, help="SelfReflectionCallback arguments (JSON)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_general"))
+    add_sweep_arguments(parser)
     args = parser.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    out = args.out.resolve()
     print(f"command: python {' '.join(sys.argv)}", flush=True)
-    # Each finished run is appended at once, so a crash keeps what came before and a re-run resumes.
-    log = args.out / "runs.jsonl"
-    done = [json.loads(line) for line in log.read_text().splitlines()] if log.exists() else []
-    key = json.dumps([args.kwargs, args.reflection], sort_keys=True)
-    runs = [r for r in done if r["config"] == key and r["task"] in args.tasks and r["algo"] in args.algos]
-    finished = {(r["task"], r["algo"], r["seed"]) for r in runs}
+    # One folder per SelfReflectAC configuration, so that runs of different --kwargs never mix.
+    config = json.dumps([args.kwargs, args.reflection], sort_keys=True)
+    folder = hashlib.sha256(config.encode()).hexdigest()[:12]
     jobs = [
-        (t, a, s, args.kwargs, args.reflection)
-        for t in args.tasks
-        for a in args.algos
-        for s in range(args.seeds)
-        if (t, a, s) not in finished
+        Job(
+            f"{folder}/{task}/{''.join(c if c.isalnum() else '_' for c in algo)}/seed_{seed}",
+            dict(task_name=task, algo=algo, seed=seed, kwargs=args.kwargs, reflection_kwargs=args.reflection),
+        )
+        for task in args.tasks
+        for algo in args.algos
+        for seed in range(args.seeds)
     ]
-    with ProcessPoolExecutor(max_workers=args.workers) as pool, log.open("a") as out:
-        for run in pool.map(run_one, jobs):
-            run["config"] = key
-            out.write(json.dumps(run) + "\n")
-            out.flush()
-            runs.append(run)
-    runs = [r for r in runs if r["seed"] < args.seeds]
+    sweep = run_sweep(run_one, jobs, out / "jobs", args.workers, args.backend, args.address)
+    runs = [dict(sweep.results[job.key], config=config) for job in jobs if job.key in sweep.results]
     record = dict(kwargs=args.kwargs, reflection=args.reflection, runs=runs)
-    (args.out / "bench_general.json").write_text(json.dumps(record, indent=1))
+    (out / "bench_general.json").write_text(json.dumps(record, indent=1))
     print(summarise(runs, args.tasks, args.algos))
     seconds = {a: np.median([r["seconds"] for r in runs if r["algo"] == a]) for a in args.algos}
     print("median seconds per run: " + ", ".join(f"{a} {s:.0f}" for a, s in seconds.items()))
-    plot(runs, args.tasks, args.algos, args.out / "bench_general_curves.png")
-    print(f"wrote {args.out / 'bench_general.json'} and {args.out / 'bench_general_curves.png'}")
+    plot(runs, args.tasks, args.algos, out / "bench_general_curves.png")
+    print(f"wrote {out / 'bench_general.json'} and {out / 'bench_general_curves.png'}")
+    sys.exit(report_failures(sweep))
 
 
 if __name__ == "__main__":

@@ -1,17 +1,21 @@
 """
 The paper's protocol over many seeds, for SelfReflectAC, its ablations and SB3 baselines on the
 same features and the same 30 training episodes. Reports cool-down success (ground truth), SPL
-against the oracle and steps, with median, IQM and 95 % bootstrap confidence intervals.
+against the oracle and steps, with median, IQM and 95 % stratified bootstrap confidence intervals,
+paired differences and probabilities of improvement over the other variants (rliable), and
+performance profiles.
 
     python scripts/bench_protocol.py --seeds 10 --workers 2 --out runs/bench_protocol
+    python scripts/bench_protocol.py --seeds 10 --address head-host:6379 --out /shared/bench_protocol
 
-``--resume`` keeps the runs already under ``--out`` (each run's records are written as it ends).
+Jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process pool
+(docs/SCALING.md). Each run's result is written under ``--out/jobs`` as it ends; the same command
+again runs only the runs that are missing (resume after a crash). A new world needs a new ``--out``.
 """
 
 import argparse
 import json
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +23,9 @@ import numpy as np
 import torch as th
 
 from sb3_selfreflect import EpisodeRecord
+from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
-from sb3_selfreflect.experiments.statistics import bootstrap_ci, iqm
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, report_failures, run_sweep
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC (conjugate, reflect + rewind)": {},
@@ -33,13 +38,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-def run_one(job: tuple[str, int, str, dict[str, Any]]) -> dict[str, Any]:
-    """Run one (variant, seed, world) in a worker process with one torch thread; its records stay on disk."""
+def run_one(name: str, seed: int, out: str, world: dict[str, Any]) -> dict[str, Any]:
+    """Run one (variant, seed, world) in a worker with one torch thread; its records stay on disk."""
     th.set_num_threads(1)
-    name, seed, out, world = job
     config = ProtocolConfig(seed=seed, env_kwargs=world, **VARIANTS[name])
     result = run_protocol(config, Path(out) / f"{slug(name)}/seed_{seed}", False)
-    return measures(name, seed, result)
+    return dict(measures(name, seed, result), world=world)
 
 
 def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
@@ -67,7 +71,6 @@ def slug(name: str) -> str:
 
 
 def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    rng = np.random.default_rng(0)
     rows = []
     for name in VARIANTS:
         mine = [r for r in runs if r["variant"] == name]
@@ -80,11 +83,11 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
             dict(
                 variant=name,
                 seeds=len(mine),
-                success_iqm=iqm(success),
-                success_ci=bootstrap_ci(success, iqm, rng),
+                success_iqm=statistics.iqm(success).point,
+                success_ci=statistics.iqm(success)[1:],
                 success_median=float(np.median(success)),
-                spl_iqm=iqm(spl),
-                spl_ci=bootstrap_ci(spl, iqm, rng),
+                spl_iqm=statistics.iqm(spl).point,
+                spl_ci=statistics.iqm(spl)[1:],
                 steps_over_oracle_median=float(np.median(ratios)) if ratios else None,
                 train_success_median=float(np.median([r["train_success"] for r in mine])),
                 stage_means=np.mean([r["stages"] for r in mine], axis=0).round(1).tolist(),
@@ -95,8 +98,10 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def paired(runs: list[dict[str, Any]]) -> list[str]:
-    """The full method's cool-down success minus each other variant's, seed by seed (same features)."""
-    rng = np.random.default_rng(1)
+    """
+    The full method's cool-down success minus each other variant's, seed by seed (same features),
+    and the probability that a run of the full method scores above a run of the other.
+    """
     first = next(iter(VARIANTS))
     full = {r["seed"]: r["cooldown_success"] for r in runs if r["variant"] == first}
     lines = []
@@ -105,11 +110,13 @@ def paired(runs: list[dict[str, Any]]) -> list[str]:
         seeds = sorted(set(full) & set(other))
         if not seeds:
             continue
-        diff = np.array([full[seed] - other[seed] for seed in seeds])
-        low, high = bootstrap_ci(diff, np.mean, rng)
+        mine, theirs = np.array([full[seed] for seed in seeds]), np.array([other[seed] for seed in seeds])
+        gain = statistics.paired_difference(mine, theirs)
+        improvement = statistics.probability_of_improvement(mine, theirs)
         lines.append(
-            f"{first} minus {name}: {diff.mean():+.2f} [{low:+.2f}, {high:+.2f}] over {len(seeds)} seeds "
-            f"(better on {(diff > 0).sum()}, worse on {(diff < 0).sum()})"
+            f"{first} minus {name}: {gain.point:+.2f} [{gain.low:+.2f}, {gain.high:+.2f}] over {len(seeds)} seeds "
+            f"(better on {(mine > theirs).sum()}, worse on {(mine < theirs).sum()}); "
+            f"P(improvement) {improvement}"
         )
     return lines
 
@@ -131,11 +138,11 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list[dict[str, Any]], path: Path) -> None:
+def plot(rows: list[dict[str, Any]], runs: list[dict[str, Any]], path: Path) -> None:
     from matplotlib.figure import Figure
 
-    figure = Figure(figsize=(12, 5))
-    axes = figure.subplots(1, 2)
+    figure = Figure(figsize=(17, 5))
+    axes = figure.subplots(1, 3)
     positions = np.arange(len(rows))
     for axis, key, label in ((axes[0], "success", "cool-down success (IQM)"), (axes[1], "spl", "cool-down SPL (IQM)")):
         values = np.array([r[f"{key}_iqm"] for r in rows])
@@ -146,6 +153,9 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
         axis.set_xticks(positions, names, fontsize=7, rotation=30, ha="right")
         axis.set_ylim(0, 1.05)
         axis.set_ylabel(label)
+    success = {r["variant"]: [run["cooldown_success"] for run in runs if run["variant"] == r["variant"]] for r in rows}
+    statistics.plot_performance_profiles(success, np.linspace(0, 1, 21), axes[2], "cool-down success (τ)")
+    axes[2].set_title("performance profiles: share of seeds above τ")
     figure.suptitle("VisualHoming-v0, paper's protocol (30 training + 5 cool-down episodes), 95 % bootstrap CIs")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
@@ -154,41 +164,42 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10)
-    parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_protocol"))
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="a subset of the variants")
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
-    parser.add_argument("--resume", action="store_true", help="keep runs already on disk under --out, run the rest")
+    add_sweep_arguments(parser)
     args = parser.parse_args()
     world = protocol_world(args.world)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
-    runs, jobs = [], []
-    for name in args.variants:
-        for seed in range(args.seeds):
-            done = args.out / slug(name) / f"seed_{seed}" / "episodes.json"
-            if args.resume and done.exists():
-                runs.append(measures(name, seed, json.loads(done.read_text())))
-            else:
-                jobs.append((name, seed, str(args.out), world))
-    args.out.mkdir(parents=True, exist_ok=True)
-    print(f"{len(runs)} runs on disk, {len(jobs)} to run", flush=True)
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for run in pool.map(run_one, jobs):
-            runs.append(run)
-            print(
-                f"{run['variant']:45s} seed {run['seed']:2d}: cool-down success {run['cooldown_success']:.2f} "
-                f"SPL {run['cooldown_spl']:.2f} steps {run['cooldown_steps']} (oracle {run['cooldown_oracle']}) "
-                f"training success {run['train_success']:.2f} [{run['seconds']:.0f} s]",
-                flush=True,
-            )
+    out = args.out.resolve()
+    jobs = [
+        Job(f"{slug(name)}/seed_{seed}", dict(name=name, seed=seed, out=str(out), world=world))
+        for name in args.variants
+        for seed in range(args.seeds)
+    ]
+
+    def show(key: str, run: dict[str, Any]) -> None:
+        print(
+            f"{run['variant']:45s} seed {run['seed']:2d}: cool-down success {run['cooldown_success']:.2f} "
+            f"SPL {run['cooldown_spl']:.2f} steps {run['cooldown_steps']} (oracle {run['cooldown_oracle']}) "
+            f"training success {run['train_success']:.2f} [{run['seconds']:.0f} s]",
+            flush=True,
+        )
+
+    sweep = run_sweep(run_one, jobs, out / "jobs", args.workers, args.backend, args.address, on_result=show)
+    runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
+    other = sorted({json.dumps(r["world"], sort_keys=True) for r in runs} - {json.dumps(world, sort_keys=True)})
+    if other:
+        raise SystemExit(f"{out} holds runs of another world ({other[0]}); use a new --out for this world")
     rows = summarise(runs)
-    (args.out / "summary.json").write_text(json.dumps(dict(runs=runs, rows=rows), indent=2))
-    plot(rows, args.out / "bench_protocol.png")
+    (out / "summary.json").write_text(json.dumps(dict(runs=runs, rows=rows), indent=2))
+    plot(rows, runs, out / "bench_protocol.png")
     print()
     print(markdown(rows))
-    print("\npaired cool-down success differences, mean [95 % CI]:")
+    print("\npaired cool-down success differences, mean [95 % CI], and probability of improvement:")
     print("\n".join(paired(runs)))
-    print(f"\nwrote {args.out / 'summary.json'} and {args.out / 'bench_protocol.png'}")
+    print(f"\nwrote {out / 'summary.json'} and {out / 'bench_protocol.png'}")
+    sys.exit(report_failures(sweep))
 
 
 if __name__ == "__main__":

@@ -5,7 +5,7 @@ import pytest
 
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC
-from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, save_atomically
+from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, save_atomically, write_atomically
 
 
 def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatch) -> None:
@@ -34,3 +34,18 @@ def test_callback_saves_after_every_episode(tmp_path) -> None:
     loaded = SelfReflectAC.load(tmp_path / "ckpt.zip")
     assert loaded.num_timesteps == model.num_timesteps and loaded.episode_history == model.episode_history
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.zip"]
+
+
+def test_a_crash_while_writing_a_file_keeps_the_previous_one(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "deep/result.json"
+    assert write_atomically(path, '{"a": 1}') == path
+    assert path.read_text() == '{"a": 1}'
+
+    def crash(*args, **kwargs) -> None:
+        raise OSError("disk full")
+
+    monkeypatch.setattr("os.fsync", crash)
+    with pytest.raises(OSError, match="disk full"):
+        write_atomically(path, '{"a": 2}')
+    assert path.read_text() == '{"a": 1}'
+    assert sorted(p.name for p in path.parent.iterdir()) == ["result.json"]  # no temporary left behind

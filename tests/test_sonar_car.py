@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
-from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, load_map, random_map, save_png
+from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, load_map, random_map, save_png, u_trap_map, u_trap_of
 from envs.sonar_car import SonarCarEnv
 
 
@@ -167,8 +167,9 @@ def test_connectivity_matches_a_breadth_first_search() -> None:
             assert car_map.connected(clearance) == reachable(car_map, clearance), (car_map.name, clearance)
 
 
-def test_random_map_resets_do_not_grow_the_simulation() -> None:
-    env = SonarCarEnv(map="random")
+@pytest.mark.parametrize("family", ["random", "random_u_trap"])
+def test_random_map_resets_do_not_grow_the_simulation(family: str) -> None:
+    env = SonarCarEnv(map=family)
     for seed in range(1000):
         env.reset(seed=seed)
         assert env.client.getNumBodies() == len(env.car_map.wall_boxes())
@@ -181,6 +182,52 @@ def test_u_trap_blocks_the_straight_line() -> None:
     for _ in range(80):
         _, _, terminated, _, info = env.step(0)
     assert not terminated and info["touching_wall"] and info["position"][0] < 4.5
+
+
+def test_u_trap_family_puts_the_target_behind_the_bottom_and_stays_connected() -> None:
+    for seed in [*range(150), *range(1_000_000, 1_000_050)]:
+        car_map = u_trap_map(seed)
+        trap = u_trap_of(car_map)
+        along, across = trap.local(car_map.target)
+        assert 0 < along <= 1.0 and abs(across) < trap.width / 2, car_map.name  # behind the bottom, within its span
+        along, across = trap.local(car_map.start)
+        assert along < -trap.depth and abs(across) < trap.width / 2, car_map.name  # before the opening, facing in
+        assert 1.2 <= trap.depth <= 2.2 and 1.2 <= trap.width <= 2.4
+        assert car_map.connected(0.25), car_map.name
+        # The straight line from the start to the target runs into the bottom wall.
+        walls = car_map.raster(walls=True)
+        line = np.linspace(car_map.start[:2], car_map.target, 500)
+        hits = [tuple(q) for q in line if walls[min(int(q[1] / GRID), 119), min(int(q[0] / GRID), 159)]]
+        assert hits and all(abs(trap.local(q)[0]) < 0.2 for q in hits), car_map.name
+    sizes = {round(u_trap_of(u_trap_map(s)).width, 1) for s in range(50)}
+    axes = {round(float(np.degrees(np.arctan2(*u_trap_of(u_trap_map(s)).axis[::-1]))), -1) for s in range(50)}
+    assert len(sizes) > 5 and len(axes) > 15  # sizes and orientations vary
+
+
+def test_u_trap_maps_are_seeded_and_the_id_draws_a_new_one_each_episode() -> None:
+    assert u_trap_map(7) == u_trap_map(7) and u_trap_map(7) != u_trap_map(8)
+    assert u_trap_map(7, other_walls=False).walls == u_trap_map(7, other_walls=False).walls[:3]
+    env = gym.make("SonarCarUTrap-v0")
+    assert env.unwrapped.wall_mode == "block" and env.spec.max_episode_steps == 400
+    first = [env.reset(seed=s)[1]["map"] for s in range(5)]
+    assert len(set(first)) == 5 and first == [env.reset(seed=s)[1]["map"] for s in range(5)]
+    fixed = gym.make("SonarCarUTrap-v0", map_seed=1_000_003)
+    assert {fixed.reset(seed=s)[1]["map"] for s in range(3)} == {"u_trap:1000003"}
+    assert fixed.unwrapped.car_map == u_trap_map(1_000_003)
+
+
+def test_steering_straight_at_the_target_fails_in_every_u_trap() -> None:
+    # A reactive policy that only turns toward the target, as the article's car does near a U.
+    for map_seed in range(1_000_000, 1_000_010):
+        env = gym.make("SonarCarUTrap-v0", map_seed=map_seed)
+        observation, _ = env.reset(seed=0)
+        done = False
+        while not done:
+            off = float(observation[3]) * 180.0
+            observation, _, terminated, truncated, info = env.step(1 if off > 10 else 2 if off < -10 else 0)
+            done = terminated or truncated
+        assert truncated and not info["is_success"], map_seed
+        assert abs(u_trap_of(env.unwrapped.car_map).local(info["position"])[1]) < u_trap_of(env.unwrapped.car_map).width
 
 
 def test_render_draws_the_world() -> None:

@@ -1,12 +1,14 @@
 """The sb3-selfreflect command line (rl-zoo3 underneath), run for real as subprocesses."""
 
 import os
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
+import local_servers
 import optuna
 import pytest
 import yaml
@@ -72,10 +74,10 @@ def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
     assert "GridHoming-v0.zip" in enjoy.stdout
 
 
-def test_train_a2c_sonar_car_then_record_a_video(tmp_path) -> None:
+def test_train_a2c_sonar_car_then_record_a_video_and_evaluate_with_its_normalisation(tmp_path) -> None:
     run = cli(
         "train", "--algo", "a2c", "--env", "SonarCar-v0", "--conf-file", str(CONFIGS / "a2c.yml"),
-        "-n", "600", "-f", "logs", "--seed", "0", cwd=tmp_path,
+        "-n", "2000", "-f", "logs", "--seed", "0", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
     assert (tmp_path / "logs/a2c/SonarCar-v0_1/SonarCar-v0.zip").exists()
@@ -88,6 +90,14 @@ def test_train_a2c_sonar_car_then_record_a_video(tmp_path) -> None:
     ok, frame = capture.read()
     assert ok and frame.shape == (372, 492, 3), "the top-down render of the trained world"
     assert capture.get(cv2.CAP_PROP_FRAME_COUNT) >= 40
+    # The saved VecNormalize statistics: rl-zoo3's enjoy loads them, and so does docs/TRAINING.md's snippet.
+    enjoy = cli("enjoy", "--algo", "a2c", "--env", "SonarCar-v0", "-f", "logs", "--no-render", "-n", "50", cwd=tmp_path)
+    assert enjoy.returncode == 0, enjoy.stderr[-2000:]
+    assert "Loading running average" in enjoy.stdout
+    (snippet,) = re.findall(r"```python\n(.*?)```", (ROOT / "docs/TRAINING.md").read_text(), flags=re.S)
+    done = subprocess.run([sys.executable, "-c", snippet], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert re.fullmatch(r"reached the target: (True|False) in \d+ steps\n", done.stdout.splitlines(True)[-1])
 
 
 def test_python_dash_m_works_the_same(tmp_path) -> None:
@@ -100,9 +110,7 @@ def test_python_dash_m_works_the_same(tmp_path) -> None:
     assert (tmp_path / "logs/selfreflect_ac/GridHoming-v0_1/GridHoming-v0.zip").exists()
 
 
-def test_optimize_two_workers_share_one_study(tmp_path) -> None:
-    storage = f"sqlite:///{tmp_path / 'study.db'}"
-
+def two_workers_share_one_study(tmp_path: Path, storage: str) -> None:
     def worker(index: int) -> subprocess.CompletedProcess:
         return cli(
             "optimize", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
@@ -119,6 +127,19 @@ def test_optimize_two_workers_share_one_study(tmp_path) -> None:
     study = optuna.load_study(study_name="shared", storage=storage)
     assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
     assert study.trials[0].params != study.trials[1].params
+
+
+def test_optimize_two_workers_share_one_study(tmp_path) -> None:
+    two_workers_share_one_study(tmp_path, f"sqlite:///{tmp_path / 'study.db'}")
+
+
+def test_optimize_two_workers_share_one_study_on_postgresql(tmp_path) -> None:
+    with local_servers.postgres_server() as storage:
+        two_workers_share_one_study(tmp_path, storage)
+        # Both workers' trials, each with its own worker's log folder, sit in the server's one study.
+        study = optuna.load_study(study_name="shared", storage=storage)
+        assert {t.number for t in study.trials} == {0, 1}
+        assert storage.startswith("postgresql+psycopg2://postgres@127.0.0.1:")
 
 
 def test_yaml_env_kwargs_reach_the_evaluation_env(tmp_path) -> None:

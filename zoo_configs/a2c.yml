@@ -13,6 +13,18 @@ SonarCar-v0:
   gae_lambda: 0.95
   learning_rate: !!float 1e-3
 
+# SonarCarUTrap-v0: a new random U-trap every episode (the id blocks at walls); scripts/bench_car.py
+# compares this entry with the same on 4 stacked frames (`frame_stack: 4`) and RecurrentPPO.
+SonarCarUTrap-v0:
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  normalize: true
+  n_steps: 8
+  gamma: 0.97
+  gae_lambda: 0.95
+  learning_rate: !!float 1e-3
+
 # A2C on the paper's task, the same DeepNRB features and reward as SelfReflectAC.
 VisualHoming-v0:
   env_kwargs:

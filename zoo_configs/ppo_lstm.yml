@@ -11,3 +11,14 @@ SonarCar-v0:
   n_epochs: 4
   gamma: 0.97
   ent_coef: 0.01
+
+# A new random U-trap every episode (SonarCarUTrap-v0 blocks at walls): where a memory should pay.
+SonarCarUTrap-v0:
+  n_envs: 8
+  n_timesteps: !!float 1e5
+  policy: 'MlpLstmPolicy'
+  normalize: true
+  n_steps: 64
+  n_epochs: 4
+  gamma: 0.97
+  ent_coef: 0.01

@@ -1,1 +1,1 @@
-"""What the algorithm and the experiments share: the episode record, step-size schedules, atomic checkpoints."""
+"""What the algorithm and the experiments share: episode records, step-size schedules, atomic files and checkpoints."""

@@ -1,10 +1,33 @@
-"""Model checkpoints that a crash cannot leave half-written."""
+"""Files and model checkpoints that a crash cannot leave half-written."""
 
 import os
+import tempfile
 from pathlib import Path
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+
+
+def write_atomically(path: str | Path, text: str) -> Path:
+    """
+    Write ``text`` to a temporary file beside ``path``, then rename it over ``path``: a reader sees
+    the old file or the whole new one, never a part.
+
+    :return: the path written
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w") as file:
+            file.write(text)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def save_atomically(model: BaseAlgorithm, path: str | Path) -> Path:

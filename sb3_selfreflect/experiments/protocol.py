@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 import envs  # noqa: F401  (registers VisualHoming-v0)
 from envs.visual_homing import VisualHomingEnv
+from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures
@@ -239,7 +240,7 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
         feature_model=dict(n_features=features.n_features, reconstruction_error=features.reconstruction_error),
         seconds=seconds,
     )
-    (out / "episodes.json").write_text(json.dumps(result, indent=2))
+    write_atomically(out / "episodes.json", json.dumps(result, indent=2))
     figures.save(
         figures.steps_figure(records, stages, title=f"{config.algo}, seed {config.seed}"), out / "fig3_steps.png"
     )

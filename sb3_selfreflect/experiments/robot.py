@@ -19,7 +19,7 @@ from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
 from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
-from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback
+from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
 from sb3_selfreflect.vision.visual_goal import VisualGoal
@@ -79,7 +79,7 @@ def train_on_robot(env: NXTRobotVecEnv, episodes: int, out: Path, seed: int = 0,
     ]
     model.learn(episodes * env.max_episode_steps, callback=callbacks, log_interval=1)
     history = [episode.to_dict() for episode in model.episode_history]
-    (out / "episodes.json").write_text(json.dumps(history, indent=2))
+    write_atomically(out / "episodes.json", json.dumps(history, indent=2))
     return model
 
 

@@ -1,0 +1,174 @@
+"""The sweep runner: results on disk, failures reported, resume after a kill; process pool, local Ray, Ray cluster."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import local_servers
+import pytest
+
+from sb3_selfreflect.experiments.sweep import Job, resolve_backend, result_path, run_sweep
+
+pytestmark = pytest.mark.slow
+
+# Run as a script, so that Ray sends its job function by value and the test can kill it mid-sweep.
+SCRIPT = textwrap.dedent(
+    """
+    import argparse, json, os, signal, time
+    from pathlib import Path
+    from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, run_sweep
+
+    def tiny(index, sleep, marks, fail, die):
+        with open(Path(marks) / f"{index}.runs", "a") as file:
+            file.write(f"{os.getpid()}\\n")
+        time.sleep(sleep)
+        if index == die:
+            os.kill(os.getpid(), signal.SIGKILL)
+        if index == fail:
+            raise ValueError(f"job {index} was told to fail")
+        return {"index": index, "square": index * index, "pid": os.getpid()}
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("out")
+    parser.add_argument("--jobs", type=int, default=5)
+    parser.add_argument("--sleep", type=float, default=0.0)
+    parser.add_argument("--fail", type=int, default=-1)
+    parser.add_argument("--die", type=int, default=-1)
+    add_sweep_arguments(parser)
+    args = parser.parse_args()
+    marks = Path(args.out) / "marks"
+    marks.mkdir(parents=True, exist_ok=True)
+    kwargs = dict(sleep=args.sleep, marks=str(marks), fail=args.fail, die=args.die)
+    jobs = [Job(f"tiny/{i}", dict(index=i, **kwargs)) for i in range(args.jobs)]
+    sweep = run_sweep(tiny, jobs, Path(args.out) / "results", args.workers, args.backend, args.address)
+    print(json.dumps(dict(results=sweep.results, failures=sweep.failures, ran=sweep.ran, driver=os.getpid())))
+    """
+)
+
+
+def sweep_command(tmp_path: Path, *args: str) -> list[str]:
+    script = tmp_path / "sweep_script.py"
+    script.write_text(SCRIPT)
+    return [sys.executable, str(script), str(tmp_path / "sweep"), *args]
+
+
+def run_script(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> dict:
+    done = subprocess.run(sweep_command(tmp_path, *args), capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def executions(tmp_path: Path) -> dict[int, int]:
+    return {int(p.stem): len(p.read_text().split()) for p in (tmp_path / "sweep/marks").glob("*.runs")}
+
+
+def finished(tmp_path: Path) -> set[str]:
+    return {f"tiny/{p.stem}" for p in (tmp_path / "sweep/results/tiny").glob("*.json")}
+
+
+def kill_then_resume(tmp_path: Path, args: list[str], env: dict[str, str] | None = None) -> None:
+    """Kill the sweep (its whole process group) once two jobs are done; the re-run runs only the rest."""
+    command = sweep_command(tmp_path, "--jobs", "6", "--sleep", "1.5", *args)
+    running = subprocess.Popen(
+        command, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    deadline = time.monotonic() + 120
+    while len(finished(tmp_path)) < 2:
+        assert running.poll() is None, running.stderr.read().decode()[-3000:]  # type: ignore[union-attr]
+        assert time.monotonic() < deadline, "no job finished within 120 s"
+        time.sleep(0.05)
+    os.killpg(running.pid, signal.SIGKILL)
+    running.wait()
+    time.sleep(2.0)  # let a cluster notice the driver's death and drop its tasks
+    before = finished(tmp_path)
+    assert 2 <= len(before) < 6
+    counts = executions(tmp_path)
+    record = run_script(tmp_path, "--jobs", "6", "--sleep", "0.1", *args, env=env)
+    assert set(record["ran"]) == {f"tiny/{i}" for i in range(6)} - before
+    assert sorted(record["results"]) == [f"tiny/{i}" for i in range(6)]
+    after = executions(tmp_path)
+    for key in before:
+        index = int(key.split("/")[1])
+        assert after[index] == counts[index], f"{key} was finished before the kill and ran again"
+
+
+def check_outcome(record: dict, tmp_path: Path) -> None:
+    """Five jobs, job 3 told to fail: four results on disk and in the record, one traceback."""
+    assert sorted(record["results"]) == ["tiny/0", "tiny/1", "tiny/2", "tiny/4"]
+    for key, result in record["results"].items():
+        index = int(key.split("/")[1])
+        assert result["square"] == index * index
+        assert json.loads(result_path(tmp_path / "sweep/results", key).read_text()) == result
+        assert result["pid"] != record["driver"]
+    assert list(record["failures"]) == ["tiny/3"]
+    assert "ValueError: job 3 was told to fail" in record["failures"]["tiny/3"]
+    assert "ValueError: job 3" in (tmp_path / "sweep/results/tiny/3.failed.txt").read_text()
+
+
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_sweep_writes_each_result_and_reports_a_failure_without_stopping(tmp_path, backend: str) -> None:
+    record = run_script(tmp_path, "--fail", "3", "--backend", backend)
+    check_outcome(record, tmp_path)
+    # A re-run runs only the failed job (now told to succeed) and keeps the rest.
+    again = run_script(tmp_path, "--backend", backend)
+    assert again["ran"] == ["tiny/3"] and again["failures"] == {}
+    assert executions(tmp_path) == {0: 1, 1: 1, 2: 1, 3: 2, 4: 1}
+    assert not (tmp_path / "sweep/results/tiny/3.failed.txt").exists()
+
+
+@pytest.mark.parametrize("backend", ["process", "ray"])
+def test_a_killed_sweep_resumes_with_only_the_missing_jobs(tmp_path, backend: str) -> None:
+    kill_then_resume(tmp_path, ["--backend", backend])
+
+
+def test_a_job_whose_ray_worker_dies_is_reported_and_the_others_finish(tmp_path) -> None:
+    record = run_script(tmp_path, "--die", "2", "--backend", "ray")
+    assert sorted(record["results"]) == ["tiny/0", "tiny/1", "tiny/3", "tiny/4"]
+    assert list(record["failures"]) == ["tiny/2"] and "WorkerCrashedError" in record["failures"]["tiny/2"]
+    assert executions(tmp_path)[2] == 3  # Ray retried the lost worker twice
+    again = run_script(tmp_path, "--backend", "ray")
+    assert again["ran"] == ["tiny/2"] and sorted(again["results"]) == [f"tiny/{i}" for i in range(5)]
+
+
+def test_a_ray_cluster_joined_by_address_runs_the_sweep_and_resumes_it() -> None:
+    # Ray's socket paths must stay short: a directory directly under /tmp, not pytest's deep tmp_path.
+    with tempfile.TemporaryDirectory(prefix="ray", dir="/tmp") as directory:
+        root = Path(directory)
+        with local_servers.ray_head(root / "head") as (address, env):
+            first = root / "first"
+            first.mkdir()
+            record = run_script(first, "--fail", "3", "--address", address, env=env)
+            check_outcome(record, first)
+            second = root / "second"
+            second.mkdir()
+            kill_then_resume(second, ["--address", address], env=env)
+
+
+def test_sweep_in_process_and_its_errors(tmp_path) -> None:
+    jobs = [Job(f"pow/{i}", dict(base=i, exp=3)) for i in range(3)]
+    sweep = run_sweep(pow, jobs, tmp_path, workers=2, backend="process", progress=False)
+    assert sweep.results == {"pow/0": 0, "pow/1": 1, "pow/2": 8} and sweep.failures == {}
+    assert run_sweep(pow, jobs, tmp_path, backend="process", progress=False).ran == []
+    with pytest.raises(ValueError, match="unique; repeated: pow/0"):
+        run_sweep(pow, [jobs[0], jobs[0]], tmp_path, progress=False)
+    with pytest.raises(ValueError, match="unknown sweep backend 'slurm'"):
+        resolve_backend("slurm", None)
+    with pytest.raises(ValueError, match="cannot be used with the process backend"):
+        resolve_backend("process", "head:6379")
+
+
+def test_without_ray_the_same_sweep_runs_on_a_process_pool(monkeypatch) -> None:
+    from sb3_selfreflect.experiments import sweep
+
+    monkeypatch.setattr(sweep, "ray_available", lambda: False)
+    assert resolve_backend("auto", None) == "process"
+    with pytest.raises(ValueError, match=r"needs Ray: pip install 'sb3-selfreflect\[cluster\]'"):
+        resolve_backend("ray", None)
+    monkeypatch.setattr(sweep, "ray_available", lambda: True)
+    assert resolve_backend("auto", None) == "ray"
