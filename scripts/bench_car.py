@@ -119,13 +119,21 @@ def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_
 
 
 def train_and_evaluate(
-    variant: str, algo: str, algo_file: str, env_id: str, seed: int, map_seeds: list[int], frame_stack: int | None
+    variant: str,
+    algo: str,
+    algo_file: str,
+    env_id: str,
+    seed: int,
+    map_seeds: list[int],
+    frame_stack: int | None,
+    env_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
     import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
 
     entry = zoo_entry(algo_file, env_id)
+    entry["env_kwargs"] = {**(entry.get("env_kwargs") or {}), **(env_overrides or {})}
     model, venv = build(algo, entry, env_id, seed, frame_stack)
     curve: list[tuple[int, float]] = []
 
@@ -147,7 +155,7 @@ def train_and_evaluate(
 
 
 def raw_speed(steps: int, repeats: int, car_map: str = "obstacles") -> list[float]:
-    """Steps per second with random actions, resets included (``car_map="random"``: a new map each reset)."""
+    """Steps per second with random actions, resets included (a map family: a new map each reset)."""
     env = gym.make("SonarCar-v0", map=car_map)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -235,6 +243,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10, help="training seeds on random maps (A2C)")
     parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
+    parser.add_argument(
+        "--u-learners", nargs="*", choices=list(U_FAMILY), default=list(U_FAMILY), help="a subset of the U learners"
+    )
+    parser.add_argument(
+        "--u-env", nargs="*", default=[], help="SonarCarUTrap-v0 KEY=VALUE overrides (rewards): life_penalty=-0.1"
+    )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
     add_sweep_arguments(parser)
@@ -249,11 +263,12 @@ def main() -> None:
             f"(1) raw steps/s, random actions, obstacles map: median {statistics.median(rates):.0f} "
             f"(min {min(rates):.0f})"
         )
-        record["raw_random_maps"] = rates = raw_speed(20_000, 5, "random")
-        print(
-            f"    random maps, a new one at each reset, resets included: median {statistics.median(rates):.0f} "
-            f"(min {min(rates):.0f})"
-        )
+        for family in ("random", "random_u_trap"):
+            record[f"raw_{family}_maps"] = rates = raw_speed(20_000, 5, family)
+            print(
+                f"    {family} maps, a new one at each reset, resets included: median {statistics.median(rates):.0f} "
+                f"(min {min(rates):.0f})"
+            )
         record["a2c_10k"] = times = a2c_wall_clock(3)
         print(
             f"(2) A2C 10K steps wall-clock (a2c.yml, 8 envs): median {statistics.median(times):.1f} s "
@@ -264,12 +279,16 @@ def main() -> None:
         for seed in range(args.seeds):
             kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
             jobs.append(Job(f"held_out/a2c/seed_{seed}", dict(kwargs, seed=seed, map_seeds=HELD_OUT)))
+    overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_env)}
+    world = "".join(f"_{key}={value}" for key, value in sorted(overrides.items()))
     if "u_family" in args.only:
-        for variant, (algo, algo_file, frames) in U_FAMILY.items():
+        for variant in args.u_learners:
+            algo, algo_file, frames = U_FAMILY[variant]
             for seed in range(args.u_seeds):
                 kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")
-                key = f"u_family/{algo}{'_stack' + str(frames) if frames else ''}/seed_{seed}"
-                jobs.append(Job(key, dict(kwargs, frame_stack=frames, seed=seed, map_seeds=HELD_OUT)))
+                key = f"u_family{world}/{algo}{'_stack' + str(frames) if frames else ''}/seed_{seed}"
+                kwargs.update(frame_stack=frames, seed=seed, map_seeds=HELD_OUT, env_overrides=overrides)
+                jobs.append(Job(key, kwargs))
     sweep = run_sweep(train_and_evaluate, jobs, out / "jobs", args.workers, args.backend, args.address)
     runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
     for env_id, number in (("SonarCar-v0", "(3)"), ("SonarCarUTrap-v0", "(4)")):

@@ -85,7 +85,7 @@ def kill_then_resume(tmp_path: Path, args: list[str], env: dict[str, str] | None
         time.sleep(0.05)
     os.killpg(running.pid, signal.SIGKILL)
     running.wait()
-    time.sleep(2.0)  # let a cluster notice the driver's death and drop its tasks
+    time.sleep(4.0)  # longer than a job: a task the cluster has not yet dropped has written its result by now
     before = finished(tmp_path)
     assert 2 <= len(before) < 6
     counts = executions(tmp_path)

@@ -130,7 +130,20 @@ def two_workers_share_one_study(tmp_path: Path, storage: str) -> None:
 
 
 def test_optimize_two_workers_share_one_study(tmp_path) -> None:
-    two_workers_share_one_study(tmp_path, f"sqlite:///{tmp_path / 'study.db'}")
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    two_workers_share_one_study(tmp_path, storage)
+    # Train with trial 0's hyperparameters (rl-zoo3 alone ignores --trial-id 0 and uses the YAML's).
+    first = optuna.load_study(study_name="shared", storage=storage).trials[0].params
+    run = cli(
+        "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
+        "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "trained",
+        "--storage", storage, "--study-name", "shared", "--trial-id", "0", cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "Loading from Optuna study" in run.stdout
+    saved = yaml.unsafe_load((tmp_path / "trained/selfreflect_ac/GridHoming-v0_1/GridHoming-v0/config.yml").read_text())
+    assert dict(saved)["learning_rate"] == first["learning_rate"]
+    assert dict(saved)["gamma"] == pytest.approx(1 - first["one_minus_gamma"])
 
 
 def test_optimize_two_workers_share_one_study_on_postgresql(tmp_path) -> None:

@@ -120,6 +120,13 @@ def plot_performance_profiles(
 
     profiles, bands = performance_profiles(scores, taus, seed=seed)
     plot_utils.plot_performance_profiles(
-        profiles, np.asarray(taus), performance_profile_cis=bands, ax=axis, xlabel=xlabel, legend=False
+        profiles,
+        np.asarray(taus),
+        performance_profile_cis=bands,
+        ax=axis,
+        xlabel=xlabel,
+        ylabel="share of runs with score > τ",
+        labelsize="medium",
+        ticklabelsize="small",
     )
-    axis.legend(list(profiles), fontsize=7, loc="lower left")
+    axis.legend(fontsize=7, loc="lower left")  # the lines carry the variants' names; the bands none

@@ -71,7 +71,22 @@ def convert_selfreflect_ac_params(sampled_params: dict[str, Any]) -> dict[str, A
 
 
 class ExperimentManager(exp_manager.ExperimentManager):
-    """rl-zoo3's experiment manager, with the YAML's ``env_kwargs`` given to the evaluation env too."""
+    """
+    rl-zoo3's experiment manager, with the YAML's ``env_kwargs`` given to the evaluation env too,
+    and ``--trial-id 0`` loaded from the study (rl-zoo3 tests the id for truth and skipped it).
+    """
+
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        if self.trial_id != 0 or not (self.storage and self.study_name):
+            return super().read_hyperparameters()
+        print("Loading from Optuna study...")
+        # The trial's values first, then the command line's --hyperparams, as rl-zoo3 orders them.
+        given = self.custom_hyperparams
+        self.custom_hyperparams = {**self.load_trial(self.storage, self.study_name, 0), **(given or {})}
+        try:
+            return super().read_hyperparameters()
+        finally:
+            self.custom_hyperparams = given
 
     def _preprocess_hyperparams(self, hyperparams: dict[str, Any]):
         result = super()._preprocess_hyperparams(hyperparams)
