@@ -10,11 +10,13 @@ SonarCarUTrap-v0 entries of zoo_configs/. Writes learning curves and trajectory 
     python scripts/bench_car.py --only u_family --u-seeds 10 --out runs/bench_car
 
 Training jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process
-pool (docs/SCALING.md); each job's result is written under ``--out/jobs`` as it ends, so the same
-command again trains only what is missing.
+pool (docs/SCALING.md); each job's result is written under ``--out/jobs`` as it ends, under a
+digest of the configuration it trains with, so the same command again trains only what is missing
+and a changed configuration is trained anew.
 """
 
 import argparse
+import hashlib
 import json
 import statistics
 import sys
@@ -43,6 +45,16 @@ U_FAMILY: dict[str, tuple[str, str, int | None]] = {
 def zoo_entry(algo_file: str, env_id: str) -> dict[str, Any]:
     """The rl-zoo3 hyperparameters of ``env_id`` in ``zoo_configs/<algo_file>``."""
     return dict(yaml.safe_load((ROOT / "zoo_configs" / algo_file).read_text())[env_id])
+
+
+def effective_entry(
+    algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]
+) -> dict[str, Any]:
+    """The zoo entry with the command line's world (``env_kwargs``) and hyperparameter overrides."""
+    entry = zoo_entry(algo_file, env_id)
+    entry["env_kwargs"] = {**(entry.get("env_kwargs") or {}), **env_overrides}
+    entry.update(hyper_overrides)
+    return entry
 
 
 def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack: int | None = None):
@@ -127,13 +139,13 @@ def train_and_evaluate(
     map_seeds: list[int],
     frame_stack: int | None,
     env_overrides: dict[str, Any] | None = None,
+    hyper_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
     import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
 
-    entry = zoo_entry(algo_file, env_id)
-    entry["env_kwargs"] = {**(entry.get("env_kwargs") or {}), **(env_overrides or {})}
+    entry = effective_entry(algo_file, env_id, env_overrides or {}, hyper_overrides or {})
     model, venv = build(algo, entry, env_id, seed, frame_stack)
     curve: list[tuple[int, float]] = []
 
@@ -239,6 +251,12 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
         trajectory(best, solved[0] if solved else 0, out / f"{prefix}_trajectory.png")
 
 
+def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]) -> str:
+    """A short digest of the entry a job trains with, so results of another configuration never mix in."""
+    entry = effective_entry(algo_file, env_id, env_overrides, hyper_overrides)
+    return hashlib.sha256(json.dumps(entry, sort_keys=True).encode()).hexdigest()[:8]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10, help="training seeds on random maps (A2C)")
@@ -248,6 +266,9 @@ def main() -> None:
     )
     parser.add_argument(
         "--u-env", nargs="*", default=[], help="SonarCarUTrap-v0 KEY=VALUE overrides (rewards): life_penalty=-0.1"
+    )
+    parser.add_argument(
+        "--u-hyper", nargs="*", default=[], help="the U learners' hyperparameter KEY=VALUE overrides: n_steps=128"
     )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
@@ -278,16 +299,19 @@ def main() -> None:
     if "held_out" in args.only:
         for seed in range(args.seeds):
             kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
-            jobs.append(Job(f"held_out/a2c/seed_{seed}", dict(kwargs, seed=seed, map_seeds=HELD_OUT)))
+            digest = configuration("a2c.yml", "SonarCar-v0", {}, {})
+            jobs.append(Job(f"held_out/a2c_{digest}/seed_{seed}", dict(kwargs, seed=seed, map_seeds=HELD_OUT)))
     overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_env)}
-    world = "".join(f"_{key}={value}" for key, value in sorted(overrides.items()))
+    hyper = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_hyper)}
     if "u_family" in args.only:
         for variant in args.u_learners:
             algo, algo_file, frames = U_FAMILY[variant]
+            digest = configuration(algo_file, "SonarCarUTrap-v0", overrides, hyper)
             for seed in range(args.u_seeds):
                 kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")
-                key = f"u_family{world}/{algo}{'_stack' + str(frames) if frames else ''}/seed_{seed}"
+                key = f"u_family/{algo}{'_stack' + str(frames) if frames else ''}_{digest}/seed_{seed}"
                 kwargs.update(frame_stack=frames, seed=seed, map_seeds=HELD_OUT, env_overrides=overrides)
+                kwargs.update(hyper_overrides=hyper)
                 jobs.append(Job(key, kwargs))
     sweep = run_sweep(train_and_evaluate, jobs, out / "jobs", args.workers, args.backend, args.address)
     runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
