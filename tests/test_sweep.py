@@ -157,6 +157,8 @@ def test_sweep_in_process_and_its_errors(tmp_path) -> None:
     assert run_sweep(pow, jobs, tmp_path, backend="process", progress=False).ran == []
     with pytest.raises(ValueError, match="unique; repeated: pow/0"):
         run_sweep(pow, [jobs[0], jobs[0]], tmp_path, progress=False)
+    with pytest.raises(ValueError, match=r"relative paths inside the results directory: '\.\./x'"):
+        run_sweep(pow, [Job("../x", dict(base=1, exp=1))], tmp_path, progress=False)
     with pytest.raises(ValueError, match="unknown sweep backend 'slurm'"):
         resolve_backend("slurm", None)
     with pytest.raises(ValueError, match="cannot be used with the process backend"):

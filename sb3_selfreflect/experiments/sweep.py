@@ -136,6 +136,9 @@ def run_sweep(
         raise ValueError(
             "sweep job keys must be unique; repeated: " + ", ".join(sorted({k for k in keys if keys.count(k) > 1}))
         )
+    outside = [key for key in keys if not key or Path(key).is_absolute() or ".." in Path(key).parts]
+    if outside:
+        raise ValueError(f"sweep job keys must be relative paths inside the results directory: {outside[0]!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = {
