@@ -33,9 +33,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, reflect only": dict(reflection_kwargs=dict(allow_rewind=False)),
     "SelfReflectAC, rewind only": dict(reflection_kwargs=dict(allow_reflect=False)),
     "SelfReflectAC, accumulating traces": dict(algo_kwargs=dict(trace_mode="accumulating")),
-    # The paper's protocol, more literally: ε at its final value by the last training episode; no
-    # reflection in stage 1 (episodes 1-9).
-    "SelfReflectAC, ε over the 30 episodes": dict(algo_kwargs=dict(exploration_episodes=30)),
+    # ε by SB3's step schedule (the protocol's default before it annealed over the 30 episodes), and
+    # the paper's stage 1 without reflection (episodes 1-9).
+    "SelfReflectAC, ε by steps": dict(algo_kwargs=dict(exploration_episodes=None)),
     "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=dict(reflect_after=9)),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from sb3_selfreflect import EpisodeRecord
+from sb3_selfreflect import EpisodeRecord, SelfReflectAC
 from sb3_selfreflect.experiments.protocol import PROTOCOL_WORLD, ProtocolConfig, protocol_world, run_protocol
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.vision.simulated import FeatureFit
@@ -42,6 +42,8 @@ def test_protocol_writes_records_stages_figures_and_logs(tmp_path, capsys, algo:
     assert (tmp_path / "fig3_steps.png").stat().st_size > 5000
     assert (tmp_path / "fig4_parameters.png").exists() == (algo == "selfreflect_ac")
     assert (tmp_path / "features.npz").exists() and (tmp_path / "model.zip").exists()
+    if algo == "selfreflect_ac":  # ε anneals over the training episodes, not over SB3's step budget
+        assert SelfReflectAC.load(tmp_path / "model.zip").exploration_episodes == 3
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
     table = format_table([EpisodeRecord.from_dict(r) for r in records], result["stages"], result["seconds"])
     assert "stage 3: cool-down" in table and table.count("\n") >= 8

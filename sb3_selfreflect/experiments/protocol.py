@@ -153,7 +153,13 @@ def make_model(
     """The algorithm of ``config`` on ``env``, its step sizes suited to ``features``."""
     common: dict[str, Any] = dict(seed=config.seed, tensorboard_log=tensorboard_log, verbose=0)
     if config.algo == "selfreflect_ac":
-        kwargs = {**SELFREFLECT_PRESET, "actor_learning_rate": actor_learning_rate(features, config.actor_step)}
+        # ε reaches its final value by the last training episode (SB3's step schedule did not, on half
+        # the seeds): cool-down success IQM 0.83 against 0.63 over 10 seeds (docs/BENCHMARKS.md).
+        kwargs = {
+            **SELFREFLECT_PRESET,
+            "exploration_episodes": config.training_episodes,
+            "actor_learning_rate": actor_learning_rate(features, config.actor_step),
+        }
         return SelfReflectAC("BlendedPolicy", env, **common, **{**kwargs, **config.algo_kwargs})
     algorithm = {"a2c": A2C, "ppo": PPO}[config.algo]
     return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)
