@@ -196,10 +196,10 @@ def u_trap_map(seed: int, clearance: float = 0.25, other_walls: bool = True) -> 
         if not inside:
             continue
         heading = float(np.arctan2(*(target - start)[::-1]) + rng.uniform(-np.pi / 6, np.pi / 6))
-        u_walls = [(*corners[0], *corners[1], thickness), (*corners[0], *corners[2], thickness)]
-        u_walls.append((*corners[1], *corners[3], thickness))
+        # The bottom, then the two arms from its ends to the opening (u_trap_of reads them in this order).
         walls: list[tuple[float, float, float, float, float]] = [
-            (float(x1), float(y1), float(x2), float(y2), t) for x1, y1, x2, y2, t in u_walls
+            (float(a[0]), float(a[1]), float(b[0]), float(b[1]), thickness)
+            for a, b in ((corners[0], corners[1]), (corners[0], corners[2]), (corners[1], corners[3]))
         ]
         for _ in range(rng.integers(0, 3) if other_walls else 0):
             x, y = rng.uniform(0.5, size[0] - 0.5), rng.uniform(0.5, size[1] - 0.5)

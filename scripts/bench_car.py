@@ -16,7 +16,6 @@ and a changed configuration is trained anew.
 """
 
 import argparse
-import hashlib
 import json
 import statistics
 import sys
@@ -29,7 +28,7 @@ import numpy as np
 import yaml
 
 from envs.sonar_car import RANDOM_MAP_SEEDS
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, report_failures, run_sweep
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
@@ -253,8 +252,7 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
 
 def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]) -> str:
     """A short digest of the entry a job trains with, so results of another configuration never mix in."""
-    entry = effective_entry(algo_file, env_id, env_overrides, hyper_overrides)
-    return hashlib.sha256(json.dumps(entry, sort_keys=True).encode()).hexdigest()[:8]
+    return digest(effective_entry(algo_file, env_id, env_overrides, hyper_overrides))
 
 
 def main() -> None:

@@ -17,7 +17,6 @@ so the same command again runs only what is missing.
 """
 
 import argparse
-import hashlib
 import json
 import sys
 import time
@@ -29,7 +28,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_selfreflect.experiments import statistics
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, report_failures, run_sweep
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
 
 
 @dataclass(frozen=True)
@@ -172,10 +171,10 @@ def main() -> None:
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     # One folder per SelfReflectAC configuration, so that runs of different --kwargs never mix.
     config = json.dumps([args.kwargs, args.reflection], sort_keys=True)
-    folder = hashlib.sha256(config.encode()).hexdigest()[:12]
+    folder = digest([args.kwargs, args.reflection])
     jobs = [
         Job(
-            f"{folder}/{task}/{''.join(c if c.isalnum() else '_' for c in algo)}/seed_{seed}",
+            f"{folder}/{task}/{slug(algo)}/seed_{seed}",
             dict(task_name=task, algo=algo, seed=seed, kwargs=args.kwargs, reflection_kwargs=args.reflection),
         )
         for task in args.tasks

@@ -9,8 +9,9 @@ performance profiles.
     python scripts/bench_protocol.py --seeds 10 --address head-host:6379 --out /shared/bench_protocol
 
 Jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process pool
-(docs/SCALING.md). Each run's result is written under ``--out/jobs`` as it ends; the same command
-again runs only the runs that are missing (resume after a crash). A new world needs a new ``--out``.
+(docs/SCALING.md). Each run's result is written under ``--out/jobs`` as it ends (its records under
+``--out/records``), keyed by the world and the variant's settings; the same command again runs
+only the runs that are missing (resume after a crash), and another world or setting runs anew.
 """
 
 import argparse
@@ -25,7 +26,7 @@ import torch as th
 from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, report_failures, run_sweep
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
 
 VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC (conjugate, reflect + rewind)": {},
@@ -42,11 +43,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-def run_one(name: str, seed: int, out: str, world: dict[str, Any]) -> dict[str, Any]:
-    """Run one (variant, seed, world) in a worker with one torch thread; its records stay on disk."""
+def run_one(name: str, seed: int, records: str, world: dict[str, Any]) -> dict[str, Any]:
+    """Run one (variant, seed, world) in a worker with one torch thread; its records go to ``records``."""
     th.set_num_threads(1)
     config = ProtocolConfig(seed=seed, env_kwargs=world, **VARIANTS[name])
-    result = run_protocol(config, Path(out) / f"{slug(name)}/seed_{seed}", False)
+    result = run_protocol(config, records, False)
     return dict(measures(name, seed, result), world=world)
 
 
@@ -70,10 +71,6 @@ def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
     )
 
 
-def slug(name: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
-
-
 def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     rows = []
     for name in VARIANTS:
@@ -83,15 +80,16 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         success = np.array([r["cooldown_success"] for r in mine])
         spl = np.array([r["cooldown_spl"] for r in mine])
         ratios = [s / o for r in mine for s, o in zip(r["cooldown_steps"], r["cooldown_oracle"]) if s < 500]
+        success_iqm, spl_iqm = statistics.iqm(success), statistics.iqm(spl)
         rows.append(
             dict(
                 variant=name,
                 seeds=len(mine),
-                success_iqm=statistics.iqm(success).point,
-                success_ci=statistics.iqm(success)[1:],
+                success_iqm=success_iqm.point,
+                success_ci=success_iqm[1:],
                 success_median=float(np.median(success)),
-                spl_iqm=statistics.iqm(spl).point,
-                spl_ci=statistics.iqm(spl)[1:],
+                spl_iqm=spl_iqm.point,
+                spl_ci=spl_iqm[1:],
                 steps_over_oracle_median=float(np.median(ratios)) if ratios else None,
                 train_success_median=float(np.median([r["train_success"] for r in mine])),
                 stage_means=np.mean([r["stages"] for r in mine], axis=0).round(1).tolist(),
@@ -176,11 +174,13 @@ def main() -> None:
     world = protocol_world(args.world)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     out = args.out.resolve()
-    jobs = [
-        Job(f"{slug(name)}/seed_{seed}", dict(name=name, seed=seed, out=str(out), world=world))
-        for name in args.variants
-        for seed in range(args.seeds)
-    ]
+    jobs = []
+    for name in args.variants:
+        # Keyed by the world and the variant's settings: another world or setting is a new run.
+        folder = f"{slug(name)}_{digest([world, VARIANTS[name]])}"
+        for seed in range(args.seeds):
+            records = str(out / "records" / folder / f"seed_{seed}")
+            jobs.append(Job(f"{folder}/seed_{seed}", dict(name=name, seed=seed, records=records, world=world)))
 
     def show(key: str, run: dict[str, Any]) -> None:
         print(
@@ -192,9 +192,6 @@ def main() -> None:
 
     sweep = run_sweep(run_one, jobs, out / "jobs", args.workers, args.backend, args.address, on_result=show)
     runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
-    other = sorted({json.dumps(r["world"], sort_keys=True) for r in runs} - {json.dumps(world, sort_keys=True)})
-    if other:
-        raise SystemExit(f"{out} holds runs of another world ({other[0]}); use a new --out for this world")
     rows = summarise(runs)
     (out / "summary.json").write_text(json.dumps(dict(runs=runs, rows=rows), indent=2))
     plot(rows, runs, out / "bench_protocol.png")

@@ -10,6 +10,7 @@ results) while the others go on.
 """
 
 import argparse
+import hashlib
 import importlib.util
 import json
 import sys
@@ -51,6 +52,19 @@ class SweepResult:
     results: dict[str, Any]
     failures: dict[str, str]
     ran: list[str]
+
+
+def digest(configuration: Any) -> str:
+    """
+    A short stable name of a JSON-serialisable configuration, for job keys: results of another
+    configuration then live under another key and never mix in on a re-run.
+    """
+    return hashlib.sha256(json.dumps(configuration, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def slug(name: str) -> str:
+    """``name`` as one path component of a job key: letters and digits kept, the rest ``_``."""
+    return "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
 
 
 def result_path(out: Path, key: str) -> Path:

@@ -8,10 +8,10 @@ decays by γλ_t with λ_t = β_t / (γ |δ_t|) (or the paper's signed β_t / (�
 ``docs/ALGORITHM.md`` writes the whole step out.
 
 β is computed in float64 from the float32 gradients. For PR and FR a ‖g_{t−1}‖² ≤ 1e−12 (the
-first step of an episode) gives β = 0, as before; for HS, whose denominator
-(g_t − g_{t−1})ᵀ p_{t−1} is a difference of large terms, one within ``RELATIVE_GUARD``
-‖g_t − g_{t−1}‖ ‖p_{t−1}‖ is rounding noise and gives β = 0 (a steepest-descent restart).
-A relative guard for PR and FR too was measured (``docs/BENCHMARKS.md``) and not kept yet.
+first step of an episode) gives β = 0; for HS, whose denominator (g_t − g_{t−1})ᵀ p_{t−1} is a
+difference of large terms, one within ``HS_RELATIVE_GUARD`` ‖g_t − g_{t−1}‖ ‖p_{t−1}‖ is
+rounding noise and gives β = 0 (a steepest-descent restart). A relative guard for PR and FR too
+was measured and not kept (``docs/BENCHMARKS.md``).
 """
 
 from collections.abc import Callable
@@ -27,7 +27,7 @@ LAMBDA_DENOMINATORS: tuple[str, ...] = ("abs", "signed")
 
 # The float32 gradients carry ~1e-7 relative error; an HS denominator below this share of the norms
 # it is made of cannot be told from zero.
-RELATIVE_GUARD = 1e-6
+HS_RELATIVE_GUARD = 1e-6
 # ‖g_{t−1}‖² below this is treated as zero by PR and FR.
 _TINY_NORM = 1e-12
 # |δ| below this is treated as this, so that λ_t = β_t / (γ|δ_t|) stays finite (then clipped).
@@ -62,7 +62,7 @@ def beta_hestenes_stiefel(gradient: th.Tensor, prev_gradient: th.Tensor, prev_di
     change = gradient - prev_gradient
     denominator = float(change.dot(prev_direction))
     scale = float(change.norm() * prev_direction.norm())
-    if abs(denominator) <= RELATIVE_GUARD * scale or scale == 0.0:
+    if abs(denominator) <= HS_RELATIVE_GUARD * scale or scale == 0.0:
         return 0.0
     return float(change.dot(gradient)) / denominator
 
