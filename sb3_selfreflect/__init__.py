@@ -7,6 +7,7 @@ from sb3_selfreflect.selfreflect_ac import (
     PaperRule,
     SelfReflectAC,
     SelfReflectionCallback,
+    paper_hyperparameters,
 )
 
 __version__ = "0.2.0"
@@ -18,4 +19,5 @@ __all__ = [
     "PaperRule",
     "SelfReflectAC",
     "SelfReflectionCallback",
+    "paper_hyperparameters",
 ]

@@ -15,8 +15,9 @@ import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
 
 import envs  # noqa: F401  (registers the ids)
-from sb3_selfreflect import PaperRule, SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect import PaperRule, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
+# Returns in (0, 1) for the paper's sigmoid critic: the rules were measured on the paper's configuration.
 ENV_KWARGS = dict(step_reward=0.07)
 VARIANTS = {
     "no reflection": None,
@@ -39,7 +40,8 @@ def main() -> None:
     for name, callback_kwargs in VARIANTS.items():
         success, lengths, reflected, rewound = [], [], [], []
         for seed in range(args.seeds):
-            model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0", **ENV_KWARGS), seed=seed)
+            env = gym.make("GridHoming-v0", **ENV_KWARGS)
+            model = SelfReflectAC("BlendedPolicy", env, seed=seed, **paper_hyperparameters())
             callback = None if callback_kwargs is None else SelfReflectionCallback(**callback_kwargs)
             model.learn(args.steps, callback=callback)
             _, episode_lengths = evaluate_policy(

@@ -1,8 +1,9 @@
 """
-Learning steps/s of SelfReflectAC against stock SB3 A2C (default n_steps=5) on the same world.
+Learning steps/s of SelfReflectAC (its defaults, and the paper's configuration) against stock SB3
+A2C (default n_steps=5) on the same world.
 
-Both learn for the same number of environment steps in one process, alternating, several times;
-the script prints each run, the medians and their ratio (target: SelfReflectAC / A2C >= 1.0).
+All learn for the same number of environment steps in one process, alternating, several times;
+the script prints each run, the medians and their ratios (target: SelfReflectAC / A2C >= 1.0).
 
     python scripts/bench_overhead.py --steps 5000 --repeats 5
 """
@@ -17,17 +18,18 @@ import torch as th
 from stable_baselines3 import A2C
 
 import envs  # noqa: F401  (registers the ids)
-from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
 ENV_ID = "GridHoming-v0"
-# The grid world with returns in (0, 1), as a sigmoid critic wants (docs/ALGORITHM.md).
+# The grid world with returns in (0, 1), so that the paper's sigmoid critic learns too (docs/ALGORITHM.md).
 ENV_KWARGS = dict(step_reward=0.07)
+SELFREFLECT = {"SelfReflectAC": {}, "SelfReflectAC (paper)": paper_hyperparameters()}
 
 
 def steps_per_second(algo: str, steps: int, seed: int) -> float:
     env = gym.make(ENV_ID, **ENV_KWARGS)
-    if algo == "SelfReflectAC":
-        model = SelfReflectAC("BlendedPolicy", env, seed=seed)
+    if algo in SELFREFLECT:
+        model = SelfReflectAC("BlendedPolicy", env, seed=seed, **SELFREFLECT[algo])
         callback = SelfReflectionCallback()
     else:
         model = A2C("MlpPolicy", env, seed=seed, device="cpu")
@@ -44,21 +46,22 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: what a small net wants)")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
-    rates: dict[str, list[float]] = {"SelfReflectAC": [], "A2C": []}
+    rates: dict[str, list[float]] = {name: [] for name in [*SELFREFLECT, "A2C"]}
     print(f"command: python {' '.join(sys.argv)}")
     for repeat in range(args.repeats):
         for algo in rates:
             rates[algo].append(steps_per_second(algo, args.steps, seed=repeat))
-            print(f"repeat {repeat}  {algo:14s} {rates[algo][-1]:8.0f} steps/s")
+            print(f"repeat {repeat}  {algo:22s} {rates[algo][-1]:8.0f} steps/s")
     medians = {algo: statistics.median(values) for algo, values in rates.items()}
-    ratios = [s / a for s, a in zip(rates["SelfReflectAC"], rates["A2C"])]
     print(f"\n{ENV_ID}, {args.steps} learning steps, {args.repeats} repeats, torch threads {args.threads}")
     for algo, median in medians.items():
-        print(f"  {algo:14s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
-    print(
-        f"  ratio SelfReflectAC / A2C: median {statistics.median(ratios):.2f} "
-        f"(min {min(ratios):.2f}, max {max(ratios):.2f})"
-    )
+        print(f"  {algo:22s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
+    for name in SELFREFLECT:
+        ratios = [s / a for s, a in zip(rates[name], rates["A2C"])]
+        print(
+            f"  ratio {name} / A2C: median {statistics.median(ratios):.2f} "
+            f"(min {min(ratios):.2f}, max {max(ratios):.2f})"
+        )
 
 
 if __name__ == "__main__":

@@ -38,6 +38,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # the paper's stage 1 without reflection (episodes 1-9).
     "SelfReflectAC, ε by steps": dict(algo_kwargs=dict(exploration_episodes=None)),
     "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=dict(reflect_after=9)),
+    # The constructor's defaults (Watkins's Q(λ) on linear action values) instead of the paper's configuration.
+    "SelfReflectAC, defaults": dict(paper_configuration=False),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }

@@ -144,3 +144,84 @@ def reference_episode(
             )
         )
     return records
+
+
+def reference_q_lambda_episode(
+    theta: np.ndarray,
+    features: np.ndarray,
+    rewards: np.ndarray,
+    actions: list[int],
+    gamma: float,
+    alpha: float,
+    lam: float,
+    kappa: float,
+) -> list[dict[str, Any]]:
+    """
+    The action-value configuration (linear actor units, ``critic_head="unit"`` without bias,
+    accumulating traces cut on exploration, the proportional overshoot bound) in float64 numpy:
+    Watkins's Q(λ) on Q(i) = θ(i)·F. One episode ending in termination, from zero traces.
+
+    :param actions: the actions taken; one that differs from argmax_i Q(i) cuts the trace first
+    :return: one record per step: action, δ, trace and θ after the update
+    """
+    theta = theta.astype(np.float64).copy()
+    trace = np.zeros_like(theta)
+    records = []
+    for t, (reward, action) in enumerate(zip(rewards, actions)):
+        f = features[t].astype(np.float64)
+        q = theta @ f
+        if action != int(np.argmax(q)):
+            trace[:] = 0.0
+        last = t == len(rewards) - 1
+        v_next = 0.0 if last else float(np.max(theta @ features[t + 1].astype(np.float64)))
+        delta = reward + gamma * v_next - q[action]
+        trace *= gamma * lam
+        trace[action] += f
+        step = alpha / max(1.0, alpha * kappa * np.abs(trace).sum())
+        theta = theta + step * delta * trace
+        records.append(dict(action=action, delta=delta, e_theta=trace.copy(), theta=theta.copy()))
+    return records
+
+
+class Corridor(gym.Env):
+    """
+    A corridor of ``length`` cells, a pit at cell 0 (ends the episode), the start at cell 1, the
+    goal at the last cell; actions 0 = left, 1 = right; observation: the cell (``Discrete``). One
+    world for each of the reward conventions a user may bring:
+
+    - ``"sparse"``: 1 at the goal, 0 otherwise;
+    - ``"step_cost"``: −1 per step, the goal ends the episode (cell 0 is a wall: a pit would be the
+      cheaper way out);
+    - ``"penalty"``: −1 per step and −100 for the pit;
+    - ``"per_step"``: +1 per step and no goal (the last cell is a wall): survive until truncation.
+
+    :param convention: one of the four above
+    :param length: number of cells
+    """
+
+    CONVENTIONS = ("sparse", "step_cost", "penalty", "per_step")
+
+    def __init__(self, convention: str, length: int = 6) -> None:
+        assert convention in self.CONVENTIONS, convention
+        self.convention, self.length = convention, length
+        self.observation_space = spaces.Discrete(length)
+        self.action_space = spaces.Discrete(2)
+        self.cell = 1
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[int, dict]:
+        super().reset(seed=seed)
+        self.cell = 1
+        return self.cell, {}
+
+    def step(self, action: int) -> tuple[int, float, bool, bool, dict]:
+        last = self.length - 1
+        self.cell = min(max(self.cell + (1 if action == 1 else -1), 0), last)
+        pit = self.cell == 0 and self.convention != "step_cost"
+        goal = self.cell == last and self.convention != "per_step"
+        reward = {
+            "sparse": float(goal),
+            "step_cost": -1.0,
+            "penalty": -100.0 if pit else -1.0,
+            "per_step": 1.0,
+        }[self.convention]
+        return self.cell, reward, pit or goal, False, {"is_success": goal or None}

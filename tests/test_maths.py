@@ -4,10 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import ScriptedFeatureEnv, reference_beta, reference_episode, sigmoid
+from helpers import ScriptedFeatureEnv, reference_beta, reference_episode, reference_q_lambda_episode, sigmoid
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC
+from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC, paper_hyperparameters
 from sb3_selfreflect.common.normalization import RewardScaler, RunningMeanVar
 from sb3_selfreflect.selfreflect_ac.traces import beta_hestenes_stiefel
 
@@ -47,6 +47,8 @@ class Recorder(BaseCallback):
 
 
 def make_model(env: ScriptedFeatureEnv, **kwargs) -> SelfReflectAC:
+    """The paper's configuration with the reference's step sizes; ``policy_kwargs`` are merged into the paper's."""
+    policy_kwargs = {"actor_init_std": 0.5, "critic_init": 0.8, **kwargs.pop("policy_kwargs", {})}
     defaults = dict(
         learning_rate=0.7,
         actor_learning_rate=3.0,
@@ -55,9 +57,10 @@ def make_model(env: ScriptedFeatureEnv, **kwargs) -> SelfReflectAC:
         exploration_initial_eps=0.0,
         exploration_final_eps=0.0,
         seed=3,
-        policy_kwargs=dict(actor_init_std=0.5, critic_init=0.8),
     )
-    return SelfReflectAC("BlendedPolicy", env, **{**defaults, **kwargs})
+    return SelfReflectAC(
+        "BlendedPolicy", env, **paper_hyperparameters(**{**defaults, **kwargs}, policy_kwargs=policy_kwargs)
+    )
 
 
 def test_closed_form_gradients_equal_autograd() -> None:
@@ -90,8 +93,13 @@ def test_algorithm_gradients_mask_the_winner_only(actor_update: str) -> None:
     np.testing.assert_allclose(grad_w.numpy(), value * (1 - value) * q, rtol=1e-5)
 
 
-@pytest.mark.parametrize("critic_activation", ["sigmoid", "linear"])
-def test_hidden_layer_gradients_match_finite_differences(critic_activation: str) -> None:
+@pytest.mark.parametrize(
+    ("actor_activation", "critic_activation", "critic_head"),
+    [("sigmoid", "sigmoid", "weighted"), ("sigmoid", "linear", "weighted"), ("linear", "linear", "unit")],
+)
+def test_hidden_layer_gradients_match_finite_differences(
+    actor_activation: str, critic_activation: str, critic_head: str
+) -> None:
     th.manual_seed(0)
     space = ScriptedFeatureEnv(*scripted_episode()).observation_space
     policy = BlendedPolicy(
@@ -99,11 +107,14 @@ def test_hidden_layer_gradients_match_finite_differences(critic_activation: str)
         ScriptedFeatureEnv(*scripted_episode()).action_space,
         net_arch=[4, 3],
         with_bias=True,
+        actor_activation=actor_activation,
         critic_activation=critic_activation,
+        critic_head=critic_head,
+        critic_bias=True,
         actor_init_std=0.7,
     ).double()
     obs = th.as_tensor(np.random.default_rng(1).uniform(0, 1, (1, K)))
-    params = list(policy.parameters())
+    params = [param for param in policy.parameters() if param.requires_grad]
 
     def value() -> th.Tensor:
         # The features extractor casts to float32: go around it to differentiate in float64.
@@ -326,13 +337,14 @@ def test_signed_denominator_gives_zero_lambda_for_a_negative_td_error() -> None:
     assert lambdas["signed"] == 0.0
 
 
+@pytest.mark.parametrize("bound", ["obgd", "proportional"])
 @pytest.mark.parametrize("scale", [1.0, 1000.0])
-def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float) -> None:
-    # Features ×1000 make the plain step 10⁶ times larger; ObGD's effective step shrinks with ‖e‖₁.
+def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float, bound: str) -> None:
+    # Features ×1000 make the plain step 10⁶ times larger; the bounded step shrinks with ‖e‖₁.
     features, rewards = scripted_episode(seed=4, steps=4)
     env = ScriptedFeatureEnv(features * scale, rewards)
     env.observation_space = gym.spaces.Box(0.0, scale, (K,), np.float32)
-    model = make_model(env, kappa=2.0, learning_rate=1.0, actor_learning_rate=1.0)
+    model = make_model(env, kappa=2.0, overshoot_bound=bound, learning_rate=1.0, actor_learning_rate=1.0)
     shifts = []
 
     class Shift(BaseCallback):
@@ -348,7 +360,9 @@ def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float
     model.learn(len(rewards), callback=Shift())
     assert all(np.isfinite(model.policy.actor_layer().weight.detach().numpy()).ravel())
     for shift, delta in shifts:
-        assert shift <= max(delta, 1.0) * 0.75, (shift, delta)  # about |δ|/κ·(1 + 1): never an overshoot
+        # About |δ|/κ·(1 + 1): never an overshoot; the proportional bound's shift also shrinks with |δ|.
+        limit = delta if bound == "proportional" else max(delta, 1.0)
+        assert shift <= limit * 0.75 + 1e-7, (shift, delta)
 
 
 def test_reward_scaler_and_feature_statistics_match_numpy() -> None:
@@ -406,3 +420,33 @@ def test_winner_head_reads_the_taken_unit() -> None:
     expected_theta = np.zeros((A, K))
     expected_theta[action] = w[action] * qa * (1 - qa) * env.features[0]
     np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), expected_theta, rtol=1e-5, atol=1e-8)
+
+
+def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy() -> None:
+    # The constructor's defaults, with one linear layer in place of the hidden ones, so that numpy can
+    # write the step out: accumulating traces cut on exploration, proportional bound, unit critic head.
+    features, rewards = scripted_episode(seed=5, steps=5)
+    env = ScriptedFeatureEnv(features, rewards)
+    model = SelfReflectAC(
+        "BlendedPolicy",
+        env,
+        gamma=0.9,
+        learning_rate=0.8,
+        exploration_initial_eps=0.5,
+        exploration_final_eps=0.5,
+        seed=1,
+        policy_kwargs=dict(net_arch=[], with_bias=False, normalize_features=False, actor_init_std=0.5),
+    )
+    assert model.policy.critic_parameters() == []  # the unit head's weight is fixed, no bias
+    theta = model.policy.actor_layer().weight.detach().numpy().copy()
+    recorder = Recorder()
+    model.learn(len(rewards), callback=recorder)
+    taken = [step["action"] for step in recorder.steps]
+    expected = reference_q_lambda_episode(theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0)
+    greedy = [int(np.argmax(step["theta"] @ f)) for step, f in zip([dict(theta=theta), *expected[:-1]], features)]
+    cuts = [a != g for a, g in zip(taken, greedy)]
+    assert any(cuts) and not all(cuts), "the seed must explore on some steps and not on others"
+    for step, (got, want) in enumerate(zip(recorder.steps, expected, strict=True)):
+        assert got["action"] == want["action"], step
+        for key in ("delta", "e_theta", "theta"):
+            np.testing.assert_allclose(got[key], want[key], rtol=2e-4, atol=1e-6, err_msg=f"step {step}: {key}")

@@ -16,6 +16,11 @@ def test_readme_quick_start_runs(tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
     namespace: dict = {}
     exec(compile(blocks[0], "README.md", "exec"), namespace)
-    assert (tmp_path / "grid_homing_selfreflect.zip").exists()
+    assert (tmp_path / "frozen_lake_selfreflect.zip").exists()
     assert any(name.startswith("SelfReflectAC_") for name in os.listdir(tmp_path / "runs"))
-    assert int(namespace["action"]) in (0, 1, 2)
+    # The defaults learned the lake: the greedy policy walks the 6-step shortest path home.
+    model, env = namespace["model"], namespace["env"]
+    obs, _ = env.reset()
+    for _ in range(6):
+        obs, reward, terminated, _, _ = env.step(int(model.predict(obs, deterministic=True)[0]))
+    assert terminated and reward == 1.0

@@ -8,7 +8,7 @@ from helpers import ScriptedFeatureEnv
 from stable_baselines3 import A2C
 
 import envs  # noqa: F401  (registers the ids)
-from sb3_selfreflect import EpisodeRecord, PaperRule, SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect import EpisodeRecord, PaperRule, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
 
 def record(index: int, length: int, success: bool = True) -> EpisodeRecord:
@@ -90,22 +90,23 @@ def episode_env(steps: int = 6) -> ScriptedFeatureEnv:
     return ScriptedFeatureEnv(rng.uniform(0, 1, (steps + 1, 4)), rng.uniform(-0.2, 0.5, steps))
 
 
-def model_on(env: gym.Env, **kwargs) -> SelfReflectAC:
-    return SelfReflectAC(
-        "BlendedPolicy",
-        env,
-        learning_rate=0.8,
-        actor_learning_rate=5.0,
-        exploration_initial_eps=0.0,
-        exploration_final_eps=0.0,
-        seed=0,
-        policy_kwargs=dict(actor_init_std=0.3),
-        **kwargs,
+def model_on(env: gym.Env, paper: bool = True, **kwargs) -> SelfReflectAC:
+    """SelfReflectAC in the paper's configuration (or with the defaults) and exact greedy actions."""
+    common = dict(exploration_initial_eps=0.0, exploration_final_eps=0.0, seed=0, **kwargs)
+    if not paper:
+        return SelfReflectAC("BlendedPolicy", env, **common)
+    hyperparameters = paper_hyperparameters(
+        learning_rate=0.8, actor_learning_rate=5.0, policy_kwargs=dict(actor_init_std=0.3)
     )
+    return SelfReflectAC("BlendedPolicy", env, **{**hyperparameters, **common})
+
+
+def flat(params: list[th.nn.Parameter]) -> np.ndarray:
+    return th.cat([p.detach().reshape(-1) for p in params]).numpy().copy() if params else np.zeros(0)
 
 
 def parameters(model: SelfReflectAC) -> np.ndarray:
-    return th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).numpy().copy()
+    return flat(list(model.policy.parameters()))
 
 
 def test_rewind_with_rho_one_restores_the_start_of_episode() -> None:
@@ -118,20 +119,20 @@ def test_rewind_with_rho_one_restores_the_start_of_episode() -> None:
     assert model.critic_learning_trace.abs().sum() == 0
 
 
-@pytest.mark.parametrize("rho", [1.0, 0.9])
-def test_reflect_adds_exactly_the_learning_trace(rho: float) -> None:
-    model = model_on(episode_env(), rho=rho)
-    start = parameters(model)
+@pytest.mark.parametrize(("rho", "paper"), [(1.0, True), (0.9, True), (0.9, False)])
+def test_reflect_adds_exactly_the_learning_trace(rho: float, paper: bool) -> None:
+    model = model_on(episode_env(), paper=paper, rho=rho)
+    groups = (model.policy.critic_parameters(), model.policy.actor_parameters())
+    start = [flat(group) for group in groups]
     model.learn(6)
-    end = parameters(model)
+    end = [flat(group) for group in groups]
     # The learning traces hold the sum of the episode's updates, i.e. end − start.
-    critic = th.cat([p.detach().reshape(-1) for p in model.policy.critic_parameters()]).numpy()
-    critic_start = start[-critic.size :]
-    np.testing.assert_allclose(model.critic_learning_trace.numpy(), critic - critic_start, atol=1e-6)
-    np.testing.assert_allclose(model.actor_learning_trace.numpy(), (end - start)[: -critic.size], atol=1e-6)
-    assert np.abs(end - start).max() > 1e-3
+    for learning_trace, before, after in zip((model.critic_learning_trace, model.actor_learning_trace), start, end):
+        np.testing.assert_allclose(learning_trace.numpy(), after - before, atol=1e-6)
+    assert np.abs(end[1] - start[1]).max() > 1e-3
     model.reflect()
-    np.testing.assert_allclose(parameters(model), rho * end + (end - start), atol=1e-5)
+    for group, before, after in zip(groups, start, end):
+        np.testing.assert_allclose(flat(group), rho * after + (after - before), atol=1e-5)
     assert model.episode_history[-1].decision == "reflect"
     with pytest.raises(RuntimeError, match="no finished learning episode"):
         model.reflect()
@@ -154,7 +155,9 @@ def test_reflect_before_any_episode_is_an_error() -> None:
 
 
 def test_callback_applies_the_paper_rule_during_training() -> None:
-    model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0", step_reward=0.07), seed=0)
+    model = SelfReflectAC(
+        "BlendedPolicy", gym.make("GridHoming-v0", step_reward=0.07), seed=0, **paper_hyperparameters()
+    )
     seen = []
 
     def spy(episode: EpisodeRecord, past: list[EpisodeRecord]):

@@ -125,7 +125,9 @@ def test_terminated_does_not_bootstrap_but_truncated_does() -> None:
     features = np.array([[1.0, 0.0], [0.0, 1.0]])
     for truncate in (False, True):
         env = ScriptedFeatureEnv(features, np.array([0.25]), truncate=truncate)
-        model = SelfReflectAC("BlendedPolicy", env, seed=0, exploration_initial_eps=0.0)
+        # Fixed features (no running normalisation), so that V(s') can be read before learning.
+        kwargs = dict(exploration_initial_eps=0.0, policy_kwargs=dict(normalize_features=False))
+        model = SelfReflectAC("BlendedPolicy", env, seed=0, **kwargs)
         v_next = model.policy.predict_values(th.as_tensor(features[1:], dtype=th.float32)).item()
         v_now = model.policy.predict_values(th.as_tensor(features[:1], dtype=th.float32)).item()
         deltas: list[float] = []

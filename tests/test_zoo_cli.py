@@ -45,12 +45,11 @@ def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
     model = tmp_path / "logs/selfreflect_ac/GridHoming-v0_1/GridHoming-v0.zip"
     assert model.exists()
     config = yaml.load((model.parent / "GridHoming-v0/config.yml").read_text(), Loader=yaml.UnsafeLoader)
-    assert dict(config)["env_kwargs"] == {"step_reward": 0.07}
+    assert "env_kwargs" not in dict(config)  # the defaults learn from the world's own reward
     found = tags(tmp_path / "tb")
     assert {
         "train/td_error",
-        "train/lambda_critic",
-        "train/beta_actor",
+        "train/lambda_actor",
         "reflection/reflected",
         "rollout/ep_len_mean",
     } <= found["scalars"]

@@ -3,11 +3,9 @@
 # An entry names only what differs from SelfReflectAC's constructor defaults (tests check it);
 # the VisualHoming-v0 world is the protocol's (sb3_selfreflect.experiments.protocol.PROTOCOL_WORLD).
 
-# A vector-observation world: one-hot cell and heading.
+# A vector-observation world: one-hot cell and heading, the world's own sparse 0/1 reward.
 GridHoming-v0:
-  env_kwargs:
-    step_reward: 0.07          # returns in (0, 1) for the sigmoid critic (docs/ALGORITHM.md)
-  n_timesteps: 5000
+  n_timesteps: 10000
   policy: BlendedPolicy
   callback:
     - sb3_selfreflect.SelfReflectionCallback
@@ -32,5 +30,15 @@ VisualHoming-v0:
         every: 5
   n_timesteps: 15000
   policy: BlendedPolicy
+  # The paper's configuration (sb3_selfreflect.paper_hyperparameters), as the protocol runs it.
+  learning_rate: 0.5
   actor_learning_rate: 0.04       # 50 / mean |F|^2 of the exploration images (~1200)
+  gamma: 0.9
+  trace_lambda: 0.9
+  trace_mode: conjugate
+  cut_traces_on_exploration: false
+  kappa: null
+  overshoot_bound: obgd
+  policy_kwargs: "dict(net_arch=[], with_bias=False, normalize_features=False, actor_activation='sigmoid',
+    critic_activation='sigmoid', critic_head='weighted')"
   success_key: null               # success = ended by the visual goal, not the simulator's ground truth

@@ -23,14 +23,16 @@ class RunningMeanVar(nn.Module):
         self.register_buffer("count", th.zeros((), dtype=th.float64))
         self.register_buffer("mean", th.zeros(shape, dtype=th.float64))
         self.register_buffer("m2", th.zeros(shape, dtype=th.float64))
+        self._std: dict[str, float | th.Tensor] = {}
 
     def update(self, sample: th.Tensor) -> None:
         """:param sample: one sample of ``shape``"""
+        # In place: an augmented assignment to a buffer would go through nn.Module.__setattr__ each step.
         sample = sample.detach().to(th.float64)
-        self.count += 1
+        self.count.add_(1)
         delta = sample - self.mean
-        self.mean += delta / self.count
-        self.m2 += delta * (sample - self.mean)
+        self.mean.add_(delta / self.count)
+        self.m2.add_(delta * (sample - self.mean))
 
     @property
     def var(self) -> th.Tensor:
@@ -45,7 +47,11 @@ class RunningMeanVar(nn.Module):
 
     def normalize(self, x: th.Tensor) -> th.Tensor:
         """:return: (x − mean) / √(variance + ε), in the dtype of ``x``"""
-        return ((x - self.mean) / self.std()).to(x.dtype)
+        # The standard deviation once per update (this runs twice per learning step), and after a load.
+        count = float(self.count)
+        if self._std.get("count") != count:
+            self._std.update(count=count, std=self.std())
+        return ((x - self.mean) / self._std["std"]).to(x.dtype)
 
 
 class RewardScaler(nn.Module):

@@ -24,7 +24,7 @@ from envs.visual_homing import VisualHomingEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.experiments.report import format_table, stage_summary
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
@@ -35,8 +35,8 @@ ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 # No barrier and 0.12 m steps (about the paper's 13 steps home): behind a barrier nothing learns
 # in 30 episodes (docs/PROTOCOL.md). The YAML's VisualHoming-v0 entries use the same world.
 PROTOCOL_WORLD: dict[str, Any] = dict(layout="open", forward_step=0.12, goal_radius=0.4, goal_heading_tolerance=30.0)
-# Where the protocol's SelfReflectAC differs from the constructor's defaults: success is what the
-# agent sees (the visual goal ended the episode), not the simulator's ground truth.
+# Where the protocol's SelfReflectAC differs from its configuration: success is what the agent sees
+# (the visual goal ended the episode), not the simulator's ground truth.
 SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None)
 # The ground truth each episode record keeps from the world's last info.
 GROUND_TRUTH_KEYS: tuple[str, ...] = (
@@ -75,11 +75,13 @@ class ProtocolConfig:
     :param env_kwargs: keyword arguments of ``VisualHoming-v0``
     :param fit: goal views, exploratory run and feature model
     :param reward_kwargs: keyword arguments of :class:`VisualReward`
-    :param algo_kwargs: hyperparameters of the algorithm (for SelfReflectAC, on top of
-        :data:`SELFREFLECT_PRESET`)
-    :param actor_step: SelfReflectAC's ``actor_learning_rate`` is ``actor_step`` / mean ‖F‖² of the
-        exploration images (unless ``algo_kwargs`` sets it): the same effective step as
-        ``actor_learning_rate=50`` on one-hot features
+    :param algo_kwargs: hyperparameters of the algorithm (for SelfReflectAC, on top of its
+        configuration and :data:`SELFREFLECT_PRESET`)
+    :param paper_configuration: SelfReflectAC in the paper's configuration
+        (:func:`paper_hyperparameters`); ``False``: with the constructor's defaults
+    :param actor_step: in the paper's configuration, SelfReflectAC's ``actor_learning_rate`` is
+        ``actor_step`` / mean ‖F‖² of the exploration images (unless ``algo_kwargs`` sets it): the
+        same effective step as ``actor_learning_rate=50`` on one-hot features
     :param reflection_kwargs: keyword arguments of :class:`SelfReflectionCallback`; ``None``: no
         reflection (the ablation)
     :param training_episodes: the paper: 30
@@ -93,6 +95,7 @@ class ProtocolConfig:
     fit: FeatureFit = field(default_factory=FeatureFit)
     reward_kwargs: dict[str, Any] = field(default_factory=dict)
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
+    paper_configuration: bool = True
     actor_step: float = 50.0
     reflection_kwargs: dict[str, Any] | None = field(default_factory=dict)
     training_episodes: int = 30
@@ -155,11 +158,11 @@ def make_model(
     if config.algo == "selfreflect_ac":
         # ε reaches its final value by the last training episode (SB3's step schedule did not, on half
         # the seeds): cool-down success IQM 0.83 against 0.63 over 10 seeds (docs/BENCHMARKS.md).
-        kwargs = {
-            **SELFREFLECT_PRESET,
-            "exploration_episodes": config.training_episodes,
-            "actor_learning_rate": actor_learning_rate(features, config.actor_step),
-        }
+        kwargs = {**SELFREFLECT_PRESET, "exploration_episodes": config.training_episodes}
+        if config.paper_configuration:
+            kwargs = paper_hyperparameters(
+                **kwargs, actor_learning_rate=actor_learning_rate(features, config.actor_step)
+            )
         return SelfReflectAC("BlendedPolicy", env, **common, **{**kwargs, **config.algo_kwargs})
     algorithm = {"a2c": A2C, "ppo": PPO}[config.algo]
     return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)

@@ -20,7 +20,7 @@ from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
 from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
@@ -142,7 +142,11 @@ def main(argv: list[str]) -> None:
         )
         try:
             train_on_robot(
-                env, args.episodes, args.out, seed=args.seed, actor_learning_rate=actor_learning_rate(features)
+                env,
+                args.episodes,
+                args.out,
+                seed=args.seed,
+                **paper_hyperparameters(actor_learning_rate=actor_learning_rate(features)),
             )
         finally:
             env.close()

@@ -13,34 +13,51 @@ from sb3_selfreflect.common.normalization import RunningMeanVar
 
 CriticActivation = Literal["sigmoid", "linear"]
 CRITIC_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
-CriticHead = Literal["weighted", "winner"]
-CRITIC_HEADS: tuple[str, ...] = ("weighted", "winner")
+ActorActivation = Literal["sigmoid", "linear"]
+ACTOR_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
+CriticHead = Literal["weighted", "winner", "unit"]
+CRITIC_HEADS: tuple[str, ...] = ("weighted", "winner", "unit")
 
 
 class BlendedPolicy(BasePolicy):
     """
     One network that is both actor and critic (paper eq. 3)::
 
-        Q(i) = σ( Σ_k F(k) θ(i, k) )     actor layer, one sigmoid unit per action
-        V    = σ( Σ_i Q(i) w(i) )        critic unit on top of the actor layer
+        Q(i) = act( Σ_k h(k) θ(i, k) )   actor layer, one unit per action, on the features F
+                                         (h = F, or hidden layers of F)
+        V    = crit( Σ_i Q(i) w(i) )     critic unit on top of the actor layer
 
-    The action is the winner of the actor layer, argmax_i Q(i). Hidden layers (``net_arch``) may
-    sit between the features F and the actor layer; they belong to the actor's parameters θ.
+    The action is the winner of the actor layer, argmax_i Q(i). Hidden layers (``net_arch``) sit
+    between F and the actor layer; they belong to the actor's parameters θ.
+
+    The defaults make the actor layer linear action values behind two hidden layers of 64, and the
+    critic unit read the winner's unit alone with a fixed weight, V = Q(a) (``critic_head="unit"``):
+    with SelfReflectAC's defaults that is Watkins's Q(λ) in one blended network. The paper's network
+    is ``net_arch=[], with_bias=False, normalize_features=False, actor_activation="sigmoid",
+    critic_activation="sigmoid", critic_head="weighted"`` (σ units, σ critic over all of them:
+    ``sb3_selfreflect.selfreflect_ac.configurations.PAPER_POLICY_KWARGS``).
 
     :param observation_space: observation space of the environment
     :param action_space: must be ``Discrete``: one actor unit per action
-    :param net_arch: sizes of hidden layers before the actor layer (default: none, as in the paper)
+    :param net_arch: sizes of hidden layers before the actor layer (default ``[64, 64]``, as SB3's
+        ``MlpPolicy``; ``[]``: none, as in the paper)
     :param activation_fn: activation of the hidden layers
-    :param with_bias: give every actor layer a bias (default off, as in the paper)
+    :param with_bias: give every actor layer a bias (the paper: none)
+    :param actor_activation: ``"sigmoid"`` (the paper: Q(i) in (0, 1)) or ``"linear"`` (Q(i) = Σ_k F(k) θ(i, k),
+        action values of any sign and size that never saturate)
     :param critic_activation: ``"sigmoid"`` (the paper: V in (0, 1)) or ``"linear"`` (V = Σ_i Q(i) w(i),
         for returns outside (0, 1))
     :param critic_head: ``"weighted"``: the critic reads every unit, Σ_i Q(i) w(i) (the paper);
         ``"winner"``: winner takes all in the critic too, it reads the unit of the action taken
-        (the greedy one, the winner, when no action is given), Q(a) w(a)
+        (the greedy one, the winner, when no action is given), Q(a) w(a); ``"unit"``: as ``"winner"``
+        with one weight fixed at ``critic_init``, V = w Q(a) (+ b): the actor layer holds the action
+        values and the critic learns its bias b only, if it has one (a learned w multiplies every
+        value: learned, it collapsed to 0 or diverged, ``docs/ALGORITHM.md``)
     :param critic_bias: give the critic unit a bias b (V = σ(Σ_i Q(i) w(i) + b) or Σ_i Q(i) w(i) + b);
-        ``None``: as ``with_bias``
+        off by default: a learned b is shared by every state and erases the optimism of unvisited ones
+        (CliffWalking 1/3 seeds with it, 3/3 without: ``docs/BENCHMARKS.md``)
     :param normalize_features: standardise the features F by their running mean and variance
-        (updated by the algorithm with :meth:`observe`) before the actor layer
+        (updated by the algorithm through :meth:`q_values`) before the actor layer (the paper: no)
     :param actor_init_std: standard deviation of the normal initial actor weights
     :param critic_init: initial value of every critic weight w(i); positive, so that raising the
         winner's Q raises V and the TD error credits the action it followed
@@ -55,11 +72,12 @@ class BlendedPolicy(BasePolicy):
         action_space: spaces.Space,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
-        with_bias: bool = False,
-        critic_activation: CriticActivation = "sigmoid",
-        critic_head: CriticHead = "weighted",
-        critic_bias: bool | None = None,
-        normalize_features: bool = False,
+        with_bias: bool = True,
+        actor_activation: ActorActivation = "linear",
+        critic_activation: CriticActivation = "linear",
+        critic_head: CriticHead = "unit",
+        critic_bias: bool = False,
+        normalize_features: bool = True,
         actor_init_std: float = 0.01,
         critic_init: float = 1.0,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
@@ -74,6 +92,8 @@ class BlendedPolicy(BasePolicy):
             raise ValueError(
                 f"critic_activation={critic_activation!r} is unknown; expected one of {CRITIC_ACTIVATIONS}"
             )
+        if actor_activation not in ACTOR_ACTIVATIONS:
+            raise ValueError(f"actor_activation={actor_activation!r} is unknown; expected one of {ACTOR_ACTIVATIONS}")
         if critic_head not in CRITIC_HEADS:
             raise ValueError(f"critic_head={critic_head!r} is unknown; expected one of {CRITIC_HEADS}")
         if net_arch is not None and any(not isinstance(size, int) or size <= 0 for size in net_arch):
@@ -87,9 +107,10 @@ class BlendedPolicy(BasePolicy):
             features_extractor_kwargs,
             normalize_images=normalize_images,
         )
-        self.net_arch = [] if net_arch is None else list(net_arch)
+        self.net_arch = [64, 64] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.with_bias = with_bias
+        self.actor_activation = actor_activation
         self.critic_activation = critic_activation
         self.critic_head = critic_head
         self.critic_bias = critic_bias
@@ -102,8 +123,12 @@ class BlendedPolicy(BasePolicy):
         self.features_dim = self.features_extractor.features_dim
         self.feature_normalizer = RunningMeanVar((self.features_dim,)) if normalize_features else None
         layers = create_mlp(self.features_dim, self.n_actions, self.net_arch, activation_fn, with_bias=with_bias)
-        self.actor_net = nn.Sequential(*layers, nn.Sigmoid())
-        self.critic_net = nn.Linear(self.n_actions, 1, bias=with_bias if critic_bias is None else critic_bias)
+        squash = [nn.Sigmoid()] if actor_activation == "sigmoid" else []
+        self.actor_net = nn.Sequential(*layers, *squash)
+        critic_inputs = 1 if critic_head == "unit" else self.n_actions
+        self.critic_net = nn.Linear(critic_inputs, 1, bias=critic_bias)
+        if critic_head == "unit":
+            self.critic_net.weight.requires_grad_(False)
         self._init_weights()
 
     def _init_weights(self) -> None:
@@ -122,6 +147,7 @@ class BlendedPolicy(BasePolicy):
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             with_bias=self.with_bias,
+            actor_activation=self.actor_activation,
             critic_activation=self.critic_activation,
             critic_head=self.critic_head,
             critic_bias=self.critic_bias,
@@ -134,8 +160,8 @@ class BlendedPolicy(BasePolicy):
         return data
 
     def critic_parameters(self) -> list[nn.Parameter]:
-        """:return: the critic's parameters w (and its bias, if any)"""
-        return list(self.critic_net.parameters())
+        """:return: the critic's learned parameters w (not with the ``"unit"`` head) and its bias, if any"""
+        return [param for param in self.critic_net.parameters() if param.requires_grad]
 
     def actor_parameters(self) -> list[nn.Parameter]:
         """:return: every other parameter θ: actor layer, hidden layers, features extractor"""
@@ -146,25 +172,19 @@ class BlendedPolicy(BasePolicy):
         """:return: the actor layer, whose rows are the action units (the paper's Fig. 4 plots them)"""
         return [module for module in self.actor_net if isinstance(module, nn.Linear)][-1]
 
-    def q_values(self, obs: PyTorchObs) -> th.Tensor:
+    def q_values(self, obs: PyTorchObs, observe: bool = False) -> th.Tensor:
         """
         :param obs: batch of observations
+        :param observe: first add the (one) observation's features to the running statistics that
+            standardise them (``normalize_features``; the algorithm does it once per learning step)
         :return: the actor layer's outputs Q, shape (batch, n_actions)
         """
         features = self.extract_features(obs, self.features_extractor)
         if self.feature_normalizer is not None:
+            if observe:
+                self.feature_normalizer.update(features[0])
             features = self.feature_normalizer.normalize(features)
         return self.actor_net(features)
-
-    def observe(self, obs: PyTorchObs) -> None:
-        """
-        Add one observation to the running statistics of the features (``normalize_features``).
-
-        :param obs: a batch of one observation
-        """
-        if self.feature_normalizer is not None:
-            with th.no_grad():
-                self.feature_normalizer.update(self.extract_features(obs, self.features_extractor)[0])
 
     def value_from_q(self, q_values: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
         """
@@ -172,9 +192,12 @@ class BlendedPolicy(BasePolicy):
         :param actions: the actions taken, shape (batch,), for the ``"winner"`` head (default: the greedy ones)
         :return: the critic's V, shape (batch,)
         """
-        if self.critic_head == "winner":
+        if self.critic_head != "weighted":
             chosen = self.winners(q_values) if actions is None else actions
-            q_values = q_values * nn.functional.one_hot(chosen, self.n_actions).to(q_values)
+            if self.critic_head == "unit":
+                q_values = q_values.gather(1, chosen.unsqueeze(1))
+            else:
+                q_values = q_values * nn.functional.one_hot(chosen, self.n_actions).to(q_values)
         z = self.critic_net(q_values).squeeze(-1)
         return th.sigmoid(z) if self.critic_activation == "sigmoid" else z
 

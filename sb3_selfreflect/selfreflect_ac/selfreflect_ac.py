@@ -25,10 +25,13 @@ from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, La
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
 ActorUpdate = Literal["winner", "all"]
 ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
+OvershootBound = Literal["obgd", "proportional"]
+OVERSHOOT_BOUNDS: tuple[str, ...] = ("obgd", "proportional")
 
 
 def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
-    return th.cat([t.reshape(-1) for t in tensors])
+    # A group may be empty: the "unit" critic head without a bias has no learned parameter.
+    return th.cat([t.reshape(-1) for t in tensors]) if tensors else th.zeros(0)
 
 
 def _unflat(params: list[nn.Parameter], flat: th.Tensor) -> Iterator[tuple[nn.Parameter, th.Tensor]]:
@@ -47,11 +50,21 @@ class SelfReflectAC(BaseAlgorithm):
     episode add up to its learning traces L_w, L_θ, which :meth:`reflect` re-applies and
     :meth:`rewind` undoes between episodes (eq. 17, 18); :class:`SelfReflectionCallback` decides which.
 
+    The defaults are the configuration that learns on gymnasium's discrete tasks without tuning: the
+    actor layer holds linear action values Q(i) behind two hidden layers, the critic unit reads the
+    winner with a fixed weight (V = Q(a)), traces are accumulating and cut when exploration leaves
+    the winner (Watkins's Q(λ)), and the step is bounded so that no update overshoots. The paper's
+    method exactly (sigmoid units, a sigmoid critic over all of them, conjugate traces) is
+    ``SelfReflectAC("BlendedPolicy", env, **paper_hyperparameters())``; ``docs/ALGORITHM.md`` has both
+    and the measurements that chose the defaults.
+
     :param policy: the policy: ``"BlendedPolicy"`` or a :class:`BlendedPolicy` subclass
     :param env: the environment (one: the traces are per episode, so ``n_envs`` must be 1)
-    :param learning_rate: critic step size α_w: a number, a schedule, or ``"lin_<x>"``
-    :param actor_learning_rate: actor step size α_θ. It is ~100× the critic's because ∂V/∂θ carries
-        the extra factor w(i) Q(i)(1 − Q(i)) ≈ 1/4 twice over (see ``docs/ALGORITHM.md``)
+    :param learning_rate: critic step size α_w (and the actor's, by default): a number, a schedule,
+        or ``"lin_<x>"``; under the overshoot bound (``kappa``) it is an upper bound of the step
+    :param actor_learning_rate: actor step size α_θ (default: ``learning_rate``). The paper's
+        configuration takes ~100× the critic's, because there ∂V/∂θ carries the extra factor
+        w(i) Q(i)(1 − Q(i)) ≈ 1/4 twice over (see ``docs/ALGORITHM.md``)
     :param gamma: discount factor γ
     :param trace_lambda: λ of the critic's accumulating trace (and the actor's, by default)
     :param actor_trace_lambda: λ' of the actor's accumulating trace (default: ``trace_lambda``)
@@ -64,6 +77,10 @@ class SelfReflectAC(BaseAlgorithm):
     :param actor_update: ``"winner"``: the actor learns on the unit of the action taken only (its
         gradient enters the actor trace through Q(a_t) alone); ``"all"``: through every unit
     :param rho: regulariser ρ of reflect (θ ← ρθ + L) and rewind (θ ← (θ − L)/ρ)
+    :param cut_traces_on_exploration: zero both eligibility traces when an exploratory action differs
+        from the winner (Watkins's Q(λ)): with ``critic_head="winner"`` V(s') is the winner's value, a
+        greedy target, and the traces of the actions before an exploratory one must not take its TD
+        errors (without the cut, Q(λ) diverges even on a table: ``docs/ALGORITHM.md``)
     :param scale_rewards: learn from rewards divided by the running standard deviation of the
         discounted return (streaming deep RL's reward scaling), so that any reward convention gives
         TD errors of order one; the episode returns reported stay the environment's
@@ -71,6 +88,12 @@ class SelfReflectAC(BaseAlgorithm):
         is α / max(1, α κ max(|δ|, 1) ‖e‖₁), so that one update cannot overshoot whatever the scale
         of the features; ``None``: the plain step α
     :param actor_kappa: κ of the actor's step (default: ``kappa``)
+    :param overshoot_bound: ``"obgd"``: α / max(1, α κ max(|δ|, 1) ‖e‖₁), streaming deep RL's bound, under
+        which an update no longer grows with |δ| once |δ| > 1; ``"proportional"``: α / max(1, α κ ‖e‖₁),
+        which still keeps one update from overshooting (it moves V(s) by at most |δ|/κ for features
+        of size ≤ 1) but stays proportional to δ, so a large TD error is corrected as fast as a small
+        one (with ``"obgd"`` linear action values on unscaled CartPole rewards diverge: the
+        terminal error of −V is applied as a step of 1/κ while the small positive ones grow V)
     :param exploration_fraction: fraction of training over which ε decays
     :param exploration_episodes: decay ε over this many episodes instead (a run stopped after N
         episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
@@ -101,23 +124,25 @@ class SelfReflectAC(BaseAlgorithm):
         self,
         policy: str | type[BlendedPolicy],
         env: GymEnv | str | None,
-        learning_rate: float | str | Schedule = 0.5,
-        actor_learning_rate: float | str | Schedule = 50.0,
-        gamma: float = 0.9,
-        trace_lambda: float = 0.9,
+        learning_rate: float | str | Schedule = 1.0,
+        actor_learning_rate: float | str | Schedule | None = None,
+        gamma: float = 0.99,
+        trace_lambda: float = 0.8,
         actor_trace_lambda: float | None = None,
-        trace_mode: TraceMode = "conjugate",
+        trace_mode: TraceMode = "accumulating",
         beta_rule: BetaRule = "PR",
         lambda_max: float = 0.9,
         lambda_denominator: LambdaDenominator = "abs",
         actor_update: ActorUpdate = "winner",
         rho: float = 1.0,
+        cut_traces_on_exploration: bool = True,
         scale_rewards: bool = False,
-        kappa: float | None = None,
+        kappa: float | None = 2.0,
         actor_kappa: float | None = None,
+        overshoot_bound: OvershootBound = "proportional",
         exploration_fraction: float = 0.5,
         exploration_episodes: int | None = None,
-        exploration_initial_eps: float = 0.3,
+        exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
         learning_enabled: bool = True,
         cooldown_learning_traces: bool = False,
@@ -162,9 +187,11 @@ class SelfReflectAC(BaseAlgorithm):
         self.lambda_denominator = lambda_denominator
         self.actor_update = actor_update
         self.rho = rho
+        self.cut_traces_on_exploration = cut_traces_on_exploration
         self.scale_rewards = scale_rewards
         self.kappa = kappa
         self.actor_kappa = actor_kappa
+        self.overshoot_bound = overshoot_bound
         self.exploration_fraction = exploration_fraction
         self.exploration_episodes = exploration_episodes
         self.exploration_initial_eps = exploration_initial_eps
@@ -207,6 +234,8 @@ class SelfReflectAC(BaseAlgorithm):
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise ValueError(f"{name}={value!r} must be > 0 (or None: no overshoot bound)")
+        if self.overshoot_bound not in OVERSHOOT_BOUNDS:
+            raise ValueError(f"overshoot_bound={self.overshoot_bound!r} is unknown; expected one of {OVERSHOOT_BOUNDS}")
         if self.exploration_episodes is not None and not (
             isinstance(self.exploration_episodes, int) and self.exploration_episodes >= 1
         ):
@@ -215,7 +244,11 @@ class SelfReflectAC(BaseAlgorithm):
     def _setup_model(self) -> None:
         self._validate_hyperparameters()
         self.lr_schedule = as_schedule(self.learning_rate, "learning_rate")
-        self.actor_lr_schedule = as_schedule(self.actor_learning_rate, "actor_learning_rate")
+        self.actor_lr_schedule = (
+            self.lr_schedule
+            if self.actor_learning_rate is None
+            else as_schedule(self.actor_learning_rate, "actor_learning_rate")
+        )
         self.exploration_schedule = LinearSchedule(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_fraction
         )
@@ -279,9 +312,12 @@ class SelfReflectAC(BaseAlgorithm):
         return actions, state
 
     def _obs_tensor(self, observation: Any) -> th.Tensor:
-        tensor = self.policy.obs_to_tensor(observation)[0]
-        assert isinstance(tensor, th.Tensor)  # BlendedPolicy takes Box observations only
-        return tensor
+        """One observation, or a batch of one, as the policy's input tensor."""
+        # Straight from the env whose space was checked at setup: BasePolicy.obs_to_tensor would
+        # check it again and look the device up through every parameter, twice per learning step.
+        shape: tuple[int, ...] = self.observation_space.shape or ()
+        batch = th.as_tensor(np.asarray(observation)).reshape((-1, *shape))
+        return batch.to(self.device)
 
     # --- learning ---------------------------------------------------------------------------
 
@@ -337,8 +373,6 @@ class SelfReflectAC(BaseAlgorithm):
         obs_tensor = self._obs_tensor(self._last_obs)
 
         if tracing:
-            if learning:
-                self.policy.observe(obs_tensor)
             action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor, learning)
         else:
             with th.no_grad():
@@ -388,15 +422,22 @@ class SelfReflectAC(BaseAlgorithm):
         return self.exploration_initial_eps + done * (self.exploration_final_eps - self.exploration_initial_eps)
 
     def _act_with_gradients(self, obs_tensor: th.Tensor, explore: bool) -> tuple[int, float, th.Tensor, th.Tensor]:
-        """Choose the action (ε-greedy if ``explore``) and take ∇V(s) for both parameter groups in one backward pass."""
-        q_values = self.policy.q_values(obs_tensor)
+        """
+        Choose the action (ε-greedy if ``explore``, which also adds s to the feature statistics) and take
+        ∇V(s) for both parameter groups in one backward pass.
+        """
+        q_values = self.policy.q_values(obs_tensor, observe=explore)
+        winner = int(self.policy.winners(q_values).item())
+        action = winner
         if explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
-        else:
-            action = int(self.policy.winners(q_values).item())
+            if self.cut_traces_on_exploration and action != winner:
+                self.critic_trace.reset()
+                self.actor_trace.reset()
         taken = th.tensor([action], device=q_values.device)
-        if self.actor_update == "winner":
-            # Same forward values, but the gradient reaches θ through the winning unit only.
+        if self.actor_update == "winner" and self.policy.critic_head == "weighted":
+            # Same forward values, but the gradient reaches θ through the winning unit only (the
+            # other heads read that unit alone already).
             mask = nn.functional.one_hot(taken, self.policy.n_actions).to(q_values)
             q_values = q_values.detach() + mask * (q_values - q_values.detach())
         value = self.policy.value_from_q(q_values, taken)[0]
@@ -412,9 +453,13 @@ class SelfReflectAC(BaseAlgorithm):
         critic_trace = self.critic_trace.step(critic_gradient, td_error)
         actor_trace = self.actor_trace.step(actor_gradient, td_error)
         progress = self._current_progress_remaining
-        critic_alpha = self._bounded(self.lr_schedule(progress), self.kappa, td_error, critic_trace)
+        critic_alpha = self._bounded(
+            self.lr_schedule(progress), self.kappa, self.overshoot_bound, td_error, critic_trace
+        )
         actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
-        actor_alpha = self._bounded(self.actor_lr_schedule(progress), actor_kappa, td_error, actor_trace)
+        actor_alpha = self._bounded(
+            self.actor_lr_schedule(progress), actor_kappa, self.overshoot_bound, td_error, actor_trace
+        )
         critic_step = (critic_alpha * td_error) * critic_trace
         actor_step = (actor_alpha * td_error) * actor_trace
         if apply:
@@ -434,11 +479,12 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
 
     @staticmethod
-    def _bounded(alpha: float, kappa: float | None, td_error: float, trace: th.Tensor) -> float:
-        """ObGD: the step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ stays ≤ 1."""
+    def _bounded(alpha: float, kappa: float | None, bound: OvershootBound, td_error: float, trace: th.Tensor) -> float:
+        """The step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ (ObGD) or α κ ‖e‖₁ (proportional) stays ≤ 1."""
         if kappa is None:
             return alpha
-        return alpha / max(1.0, alpha * kappa * max(abs(td_error), 1.0) * float(trace.abs().sum()))
+        spread = max(abs(td_error), 1.0) if bound == "obgd" else 1.0
+        return alpha / max(1.0, alpha * kappa * spread * float(trace.abs().sum()))
 
     @staticmethod
     def _add_to(params: list[nn.Parameter], flat_step: th.Tensor) -> None:
