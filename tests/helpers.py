@@ -155,11 +155,14 @@ def reference_q_lambda_episode(
     alpha: float,
     lam: float,
     kappa: float,
+    bound: str,
 ) -> list[dict[str, Any]]:
     """
     The action-value configuration (linear actor units, ``critic_head="unit"`` without bias,
-    accumulating traces cut on exploration, the proportional overshoot bound) in float64 numpy:
-    Watkins's Q(λ) on Q(i) = θ(i)·F. One episode ending in termination, from zero traces.
+    accumulating traces cut on exploration, an overshoot bound) in float64 numpy: Watkins's Q(λ)
+    on Q(i) = θ(i)·F. One episode ending in termination, from zero traces.
+
+    :param bound: ``"proportional"`` (α / max(1, α κ ‖e‖₁)) or ``"nlms"`` (α / max(1, α κ |e·∇Q(s_t, a_t)|))
 
     :param actions: the actions taken; one that differs from argmax_i Q(i) cuts the trace first
     :return: one record per step: action, δ, trace and θ after the update
@@ -177,7 +180,8 @@ def reference_q_lambda_episode(
         delta = reward + gamma * v_next - q[action]
         trace *= gamma * lam
         trace[action] += f
-        step = alpha / max(1.0, alpha * kappa * np.abs(trace).sum())
+        size = abs(trace[action] @ f) if bound == "nlms" else np.abs(trace).sum()
+        step = alpha / max(1.0, alpha * kappa * size)
         theta = theta + step * delta * trace
         records.append(dict(action=action, delta=delta, e_theta=trace.copy(), theta=theta.copy()))
     return records

@@ -337,7 +337,7 @@ def test_signed_denominator_gives_zero_lambda_for_a_negative_td_error() -> None:
     assert lambdas["signed"] == 0.0
 
 
-@pytest.mark.parametrize("bound", ["obgd", "proportional"])
+@pytest.mark.parametrize("bound", ["obgd", "proportional", "nlms"])
 @pytest.mark.parametrize("scale", [1.0, 1000.0])
 def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float, bound: str) -> None:
     # Features ×1000 make the plain step 10⁶ times larger; the bounded step shrinks with ‖e‖₁.
@@ -361,7 +361,7 @@ def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float
     assert all(np.isfinite(model.policy.actor_layer().weight.detach().numpy()).ravel())
     for shift, delta in shifts:
         # About |δ|/κ·(1 + 1): never an overshoot; the proportional bound's shift also shrinks with |δ|.
-        limit = delta if bound == "proportional" else max(delta, 1.0)
+        limit = max(delta, 1.0) if bound == "obgd" else delta
         assert shift <= limit * 0.75 + 1e-7, (shift, delta)
 
 
@@ -422,7 +422,8 @@ def test_winner_head_reads_the_taken_unit() -> None:
     np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), expected_theta, rtol=1e-5, atol=1e-8)
 
 
-def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy() -> None:
+@pytest.mark.parametrize("bound", ["proportional", "nlms"])
+def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy(bound: str) -> None:
     # The constructor's defaults, with one linear layer in place of the hidden ones, so that numpy can
     # write the step out: accumulating traces cut on exploration, proportional bound, unit critic head.
     features, rewards = scripted_episode(seed=5, steps=5)
@@ -436,13 +437,17 @@ def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy() -> No
         exploration_final_eps=0.5,
         seed=1,
         policy_kwargs=dict(net_arch=[], with_bias=False, normalize_features=False, actor_init_std=0.5),
+        **({} if bound == "proportional" else dict(overshoot_bound=bound)),  # the default, or the option
     )
     assert model.policy.critic_parameters() == []  # the unit head's weight is fixed, no bias
     theta = model.policy.actor_layer().weight.detach().numpy().copy()
     recorder = Recorder()
     model.learn(len(rewards), callback=recorder)
     taken = [step["action"] for step in recorder.steps]
-    expected = reference_q_lambda_episode(theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0)
+    assert (model.kappa, model.overshoot_bound) == (2.0, bound)
+    expected = reference_q_lambda_episode(
+        theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0, bound=bound
+    )
     greedy = [int(np.argmax(step["theta"] @ f)) for step, f in zip([dict(theta=theta), *expected[:-1]], features)]
     cuts = [a != g for a, g in zip(taken, greedy)]
     assert any(cuts) and not all(cuts), "the seed must explore on some steps and not on others"

@@ -25,8 +25,8 @@ from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, La
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
 ActorUpdate = Literal["winner", "all"]
 ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
-OvershootBound = Literal["obgd", "proportional"]
-OVERSHOOT_BOUNDS: tuple[str, ...] = ("obgd", "proportional")
+OvershootBound = Literal["obgd", "proportional", "nlms"]
+OVERSHOOT_BOUNDS: tuple[str, ...] = ("obgd", "proportional", "nlms")
 
 
 def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
@@ -88,12 +88,14 @@ class SelfReflectAC(BaseAlgorithm):
         is α / max(1, α κ max(|δ|, 1) ‖e‖₁), so that one update cannot overshoot whatever the scale
         of the features; ``None``: the plain step α
     :param actor_kappa: κ of the actor's step (default: ``kappa``)
-    :param overshoot_bound: ``"obgd"``: α / max(1, α κ max(|δ|, 1) ‖e‖₁), streaming deep RL's bound, under
-        which an update no longer grows with |δ| once |δ| > 1; ``"proportional"``: α / max(1, α κ ‖e‖₁),
-        which still keeps one update from overshooting (it moves V(s) by at most |δ|/κ for features
-        of size ≤ 1) but stays proportional to δ, so a large TD error is corrected as fast as a small
-        one (with ``"obgd"`` linear action values on unscaled CartPole rewards diverge: the
-        terminal error of −V is applied as a step of 1/κ while the small positive ones grow V)
+    :param overshoot_bound: how ``kappa`` bounds the step. ``"obgd"``: α / max(1, α κ max(|δ|, 1) ‖e‖₁),
+        streaming deep RL's, under which an update no longer grows with |δ| once |δ| > 1 (linear
+        action values on unscaled CartPole rewards diverge with it: the terminal error −V is applied
+        as a step of 1/κ while the small positive ones grow V); ``"proportional"``: α / max(1, α κ ‖e‖₁),
+        proportional to δ, and V(s) moves by at most |δ|/κ for gradients of size ≤ 1; ``"nlms"``:
+        α / max(1, α κ |e·∇V(s_t)|), normalised LMS: the first-order change of V(s_t) is at most
+        |δ|/κ whatever the number and size of the parameters (‖e‖₁ sums |∂V/∂θ| over every
+        parameter of the hidden layers and shrinks the step far below that)
     :param exploration_fraction: fraction of training over which ε decays
     :param exploration_episodes: decay ε over this many episodes instead (a run stopped after N
         episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
@@ -454,11 +456,11 @@ class SelfReflectAC(BaseAlgorithm):
         actor_trace = self.actor_trace.step(actor_gradient, td_error)
         progress = self._current_progress_remaining
         critic_alpha = self._bounded(
-            self.lr_schedule(progress), self.kappa, self.overshoot_bound, td_error, critic_trace
+            self.lr_schedule(progress), self.kappa, self.overshoot_bound, td_error, critic_trace, critic_gradient
         )
         actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
         actor_alpha = self._bounded(
-            self.actor_lr_schedule(progress), actor_kappa, self.overshoot_bound, td_error, actor_trace
+            self.actor_lr_schedule(progress), actor_kappa, self.overshoot_bound, td_error, actor_trace, actor_gradient
         )
         critic_step = (critic_alpha * td_error) * critic_trace
         actor_step = (actor_alpha * td_error) * actor_trace
@@ -479,10 +481,17 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
 
     @staticmethod
-    def _bounded(alpha: float, kappa: float | None, bound: OvershootBound, td_error: float, trace: th.Tensor) -> float:
-        """The step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ (ObGD) or α κ ‖e‖₁ (proportional) stays ≤ 1."""
+    def _bounded(
+        alpha: float, kappa: float | None, bound: OvershootBound, td_error: float, trace: th.Tensor, gradient: th.Tensor
+    ) -> float:
+        """
+        The step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ (ObGD), α κ ‖e‖₁ (proportional) or
+        α κ |e·∇V(s_t)| (NLMS) stays ≤ 1.
+        """
         if kappa is None:
             return alpha
+        if bound == "nlms":
+            return alpha / max(1.0, alpha * kappa * abs(float(trace.dot(gradient))))
         spread = max(abs(td_error), 1.0) if bound == "obgd" else 1.0
         return alpha / max(1.0, alpha * kappa * spread * float(trace.abs().sum()))
 
