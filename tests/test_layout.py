@@ -9,7 +9,7 @@ import yaml
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import A2C
 
-from sb3_selfreflect import SelfReflectAC
+from sb3_selfreflect import SelfReflectAC, paper_hyperparameters
 from sb3_selfreflect.experiments.protocol import SELFREFLECT_PRESET
 from sb3_selfreflect.experiments.zoo import ZOO_KEYS
 
@@ -74,3 +74,15 @@ def test_yaml_entries_name_only_what_differs_from_the_constructor(config: str, a
 def test_the_protocol_preset_names_only_its_differences() -> None:
     defaults = constructor_defaults(SelfReflectAC)
     assert SELFREFLECT_PRESET and all(defaults[k] != v for k, v in SELFREFLECT_PRESET.items())
+
+
+def test_the_visual_homing_yaml_entry_is_the_papers_configuration() -> None:
+    # YAML cannot call paper_hyperparameters(): its copy must stay equal to it (the actor step is the
+    # protocol's, scaled to the features).
+    entry = yaml.safe_load((ROOT / "zoo_configs" / "selfreflect_ac.yml").read_text())["VisualHoming-v0"]
+    paper = paper_hyperparameters()
+    policy_kwargs = eval(entry["policy_kwargs"])  # rl-zoo3 evaluates this string the same way
+    assert policy_kwargs == paper.pop("policy_kwargs")
+    paper.pop("actor_learning_rate")
+    defaults = constructor_defaults(SelfReflectAC)  # the entry names only what differs from them
+    assert {key: entry.get(key, defaults[key]) for key in paper} == paper

@@ -39,6 +39,7 @@ VisualHoming-v0:
   cut_traces_on_exploration: false
   kappa: null
   overshoot_bound: obgd
+  exploration_initial_eps: 0.3
   policy_kwargs: "dict(net_arch=[], with_bias=False, normalize_features=False, actor_activation='sigmoid',
     critic_activation='sigmoid', critic_head='weighted')"
   success_key: null               # success = ended by the visual goal, not the simulator's ground truth

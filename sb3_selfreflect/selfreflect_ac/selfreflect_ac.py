@@ -78,9 +78,10 @@ class SelfReflectAC(BaseAlgorithm):
         gradient enters the actor trace through Q(a_t) alone); ``"all"``: through every unit
     :param rho: regulariser ρ of reflect (θ ← ρθ + L) and rewind (θ ← (θ − L)/ρ)
     :param cut_traces_on_exploration: zero both eligibility traces when an exploratory action differs
-        from the winner (Watkins's Q(λ)): with ``critic_head="winner"`` V(s') is the winner's value, a
-        greedy target, and the traces of the actions before an exploratory one must not take its TD
-        errors (without the cut, Q(λ) diverges even on a table: ``docs/ALGORITHM.md``)
+        from the winner (Watkins's Q(λ)): with the heads that read the winner (``"unit"``, ``"winner"``)
+        V(s') is the winner's value, a greedy target, and the traces of the actions before an
+        exploratory one must not take its TD errors (without the cut, Q(λ) diverges even on a table:
+        ``docs/ALGORITHM.md``)
     :param scale_rewards: learn from rewards divided by the running standard deviation of the
         discounted return (streaming deep RL's reward scaling), so that any reward convention gives
         TD errors of order one; the episode returns reported stay the environment's
@@ -429,13 +430,13 @@ class SelfReflectAC(BaseAlgorithm):
         ∇V(s) for both parameter groups in one backward pass.
         """
         q_values = self.policy.q_values(obs_tensor, observe=explore)
-        winner = int(self.policy.winners(q_values).item())
-        action = winner
         if explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
-            if self.cut_traces_on_exploration and action != winner:
+            if self.cut_traces_on_exploration and action != int(self.policy.winners(q_values).item()):
                 self.critic_trace.reset()
                 self.actor_trace.reset()
+        else:
+            action = int(self.policy.winners(q_values).item())
         taken = th.tensor([action], device=q_values.device)
         if self.actor_update == "winner" and self.policy.critic_head == "weighted":
             # Same forward values, but the gradient reaches θ through the winning unit only (the
@@ -455,12 +456,10 @@ class SelfReflectAC(BaseAlgorithm):
         critic_trace = self.critic_trace.step(critic_gradient, td_error)
         actor_trace = self.actor_trace.step(actor_gradient, td_error)
         progress = self._current_progress_remaining
-        critic_alpha = self._bounded(
-            self.lr_schedule(progress), self.kappa, self.overshoot_bound, td_error, critic_trace, critic_gradient
-        )
+        critic_alpha = self._bounded(self.lr_schedule(progress), self.kappa, td_error, critic_trace, critic_gradient)
         actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
         actor_alpha = self._bounded(
-            self.actor_lr_schedule(progress), actor_kappa, self.overshoot_bound, td_error, actor_trace, actor_gradient
+            self.actor_lr_schedule(progress), actor_kappa, td_error, actor_trace, actor_gradient
         )
         critic_step = (critic_alpha * td_error) * critic_trace
         actor_step = (actor_alpha * td_error) * actor_trace
@@ -480,9 +479,8 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
 
-    @staticmethod
     def _bounded(
-        alpha: float, kappa: float | None, bound: OvershootBound, td_error: float, trace: th.Tensor, gradient: th.Tensor
+        self, alpha: float, kappa: float | None, td_error: float, trace: th.Tensor, gradient: th.Tensor
     ) -> float:
         """
         The step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ (ObGD), α κ ‖e‖₁ (proportional) or
@@ -490,9 +488,9 @@ class SelfReflectAC(BaseAlgorithm):
         """
         if kappa is None:
             return alpha
-        if bound == "nlms":
+        if self.overshoot_bound == "nlms":
             return alpha / max(1.0, alpha * kappa * abs(float(trace.dot(gradient))))
-        spread = max(abs(td_error), 1.0) if bound == "obgd" else 1.0
+        spread = max(abs(td_error), 1.0) if self.overshoot_bound == "obgd" else 1.0
         return alpha / max(1.0, alpha * kappa * spread * float(trace.abs().sum()))
 
     @staticmethod
