@@ -40,6 +40,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=dict(reflect_after=9)),
     # The constructor's defaults (Watkins's Q(λ) on linear action values) instead of the paper's configuration.
     "SelfReflectAC, defaults": dict(paper_configuration=False),
+    # The same with a time cost: +0.07 per step was the shift for the sigmoid critic at γ = 0.9; at
+    # the defaults' γ = 0.99 it makes 500 steps worth ~7 against 1 for arriving, and a learner that
+    # learns fast enough then avoids home.
+    "SelfReflectAC, defaults, time cost": dict(paper_configuration=False, reward_kwargs=dict(step_reward=-0.01)),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }

@@ -156,13 +156,17 @@ def reference_q_lambda_episode(
     lam: float,
     kappa: float,
     bound: str,
+    min_reward_scale: float | None = None,
 ) -> list[dict[str, Any]]:
     """
     The action-value configuration (linear actor units, ``critic_head="unit"`` without bias,
     accumulating traces cut on exploration, an overshoot bound) in float64 numpy: Watkins's Q(λ)
     on Q(i) = θ(i)·F. One episode ending in termination, from zero traces.
 
-    :param bound: ``"proportional"`` (α / max(1, α κ ‖e‖₁)) or ``"nlms"`` (α / max(1, α κ |e·∇Q(s_t, a_t)|))
+    :param bound: ``"proportional"`` (α / max(1, α κ ‖e‖₁)), ``"nlms"`` (α / max(1, α κ |e·∇Q(s_t, a_t)|))
+        or ``"l2"`` (α / max(1, α κ ‖e‖₂ ‖∇Q(s_t, a_t)‖₂))
+    :param min_reward_scale: learn from r / max(std(u), this), u the discounted return so far and
+        std over every step; ``None``: the rewards as they are
 
     :param actions: the actions taken; one that differs from argmax_i Q(i) cuts the trace first
     :return: one record per step: action, δ, trace and θ after the update
@@ -170,7 +174,13 @@ def reference_q_lambda_episode(
     theta = theta.astype(np.float64).copy()
     trace = np.zeros_like(theta)
     records = []
+    returns, u = [], 0.0
     for t, (reward, action) in enumerate(zip(rewards, actions)):
+        if min_reward_scale is not None:
+            u = gamma * u + reward
+            returns.append(u)
+            spread = np.sqrt((np.var(returns, ddof=1) if len(returns) > 1 else 1.0) + 1e-8)
+            reward = reward / max(spread, min_reward_scale)
         f = features[t].astype(np.float64)
         q = theta @ f
         if action != int(np.argmax(q)):
@@ -180,10 +190,14 @@ def reference_q_lambda_episode(
         delta = reward + gamma * v_next - q[action]
         trace *= gamma * lam
         trace[action] += f
-        size = abs(trace[action] @ f) if bound == "nlms" else np.abs(trace).sum()
+        size = {
+            "nlms": abs(trace[action] @ f),
+            "l2": np.linalg.norm(trace) * np.linalg.norm(f),
+            "proportional": np.abs(trace).sum(),
+        }[bound]
         step = alpha / max(1.0, alpha * kappa * size)
         theta = theta + step * delta * trace
-        records.append(dict(action=action, delta=delta, e_theta=trace.copy(), theta=theta.copy()))
+        records.append(dict(action=action, reward=reward, delta=delta, e_theta=trace.copy(), theta=theta.copy()))
     return records
 
 

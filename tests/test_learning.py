@@ -48,10 +48,12 @@ def test_greedy_policy_reaches_home(configuration: str, with_reflection: bool) -
 @pytest.mark.parametrize("convention", Corridor.CONVENTIONS)
 def test_the_defaults_learn_every_reward_convention(convention: str) -> None:
     # One default configuration for a sparse goal, a step cost, a large penalty and a per-step reward.
+    # 6000 steps: with the penalty, the reward scale grows once the pit is found, and values learned
+    # before at the smaller scale take a while to be relearned (seed 2 still loops after 3000 steps).
     steps = 20
     for seed in range(3):
         model = SelfReflectAC("BlendedPolicy", TimeLimit(Corridor(convention), steps), seed=seed)
-        model.learn(3000, callback=SelfReflectionCallback())
+        model.learn(6000, callback=SelfReflectionCallback())
         env = TimeLimit(Corridor(convention), steps)
         cell, _ = env.reset()
         length, terminated, truncated = 0, False, False

@@ -337,7 +337,7 @@ def test_signed_denominator_gives_zero_lambda_for_a_negative_td_error() -> None:
     assert lambdas["signed"] == 0.0
 
 
-@pytest.mark.parametrize("bound", ["obgd", "proportional", "nlms"])
+@pytest.mark.parametrize("bound", ["obgd", "proportional", "nlms", "l2"])
 @pytest.mark.parametrize("scale", [1.0, 1000.0])
 def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float, bound: str) -> None:
     # Features ×1000 make the plain step 10⁶ times larger; the bounded step shrinks with ‖e‖₁.
@@ -365,16 +365,20 @@ def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float
         assert shift <= limit * 0.75 + 1e-7, (shift, delta)
 
 
-def test_reward_scaler_and_feature_statistics_match_numpy() -> None:
+@pytest.mark.parametrize("min_scale, size", [(0.0, 5.0), (1.0, 5.0), (1.0, 0.05)])
+def test_reward_scaler_and_feature_statistics_match_numpy(min_scale: float, size: float) -> None:
+    # min_scale 0 is streaming deep RL's scaling; 1 (the default) only ever scales down: small
+    # rewards (size 0.05, a spread of the return far below 1) are learned as they are.
     rng = np.random.default_rng(1)
-    rewards, ends = rng.normal(size=40) * 5, set(range(9, 40, 10))
-    scaler = RewardScaler(gamma=0.9)
+    rewards, ends = rng.normal(size=40) * size, set(range(9, 40, 10))
+    scaler = RewardScaler(gamma=0.9, min_scale=min_scale)
     traces, scaled, u = [], [], 0.0
     for t, reward in enumerate(rewards):
         u = 0.9 * u + reward
         traces.append(u)
         scaled.append(scaler.scale(float(reward)))
-        expected = reward / np.sqrt((np.var(traces, ddof=1) if len(traces) > 1 else 1.0) + 1e-8)
+        spread = np.sqrt((np.var(traces, ddof=1) if len(traces) > 1 else 1.0) + 1e-8)
+        expected = reward / max(spread, min_scale)
         assert scaled[-1] == pytest.approx(expected, rel=1e-9)
         if t in ends:
             scaler.reset()
@@ -422,11 +426,13 @@ def test_winner_head_reads_the_taken_unit() -> None:
     np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), expected_theta, rtol=1e-5, atol=1e-8)
 
 
-@pytest.mark.parametrize("bound", ["proportional", "nlms"])
+@pytest.mark.parametrize("bound", ["l2", "proportional", "nlms"])
 def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy(bound: str) -> None:
     # The constructor's defaults, with one linear layer in place of the hidden ones, so that numpy can
-    # write the step out: accumulating traces cut on exploration, proportional bound, unit critic head.
+    # write the step out: accumulating traces cut on exploration, the l2 bound, rewards scaled down
+    # by the spread of the return (rewards ×20 so that it is above 1 and the scaling acts), unit head.
     features, rewards = scripted_episode(seed=5, steps=5)
+    rewards = rewards * 20
     env = ScriptedFeatureEnv(features, rewards)
     model = SelfReflectAC(
         "BlendedPolicy",
@@ -437,16 +443,20 @@ def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy(bound: 
         exploration_final_eps=0.5,
         seed=1,
         policy_kwargs=dict(net_arch=[], with_bias=False, normalize_features=False, actor_init_std=0.5),
-        **({} if bound == "proportional" else dict(overshoot_bound=bound)),  # the default, or the option
+        **({} if bound == "l2" else dict(overshoot_bound=bound)),  # the default, or the option
     )
     assert model.policy.critic_parameters() == []  # the unit head's weight is fixed, no bias
     theta = model.policy.actor_layer().weight.detach().numpy().copy()
     recorder = Recorder()
     model.learn(len(rewards), callback=recorder)
     taken = [step["action"] for step in recorder.steps]
-    assert (model.kappa, model.overshoot_bound) == (2.0, bound)
+    assert (model.kappa, model.overshoot_bound, model.scale_rewards) == (2.0, bound, True)
     expected = reference_q_lambda_episode(
-        theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0, bound=bound
+        theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0, bound=bound, min_reward_scale=1.0
+    )
+    learned = [want["reward"] for want in expected]
+    assert any(r != raw for r, raw in zip(learned, rewards)) and learned[0] == pytest.approx(rewards[0]), (
+        "scaling must act"
     )
     greedy = [int(np.argmax(step["theta"] @ f)) for step, f in zip([dict(theta=theta), *expected[:-1]], features)]
     cuts = [a != g for a, g in zip(taken, greedy)]

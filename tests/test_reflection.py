@@ -71,6 +71,19 @@ def test_rewind_of_failures_waits_for_a_first_success_unless_told() -> None:
     assert decide(literal, lengths, failed) == [None, "rewind", "rewind", "reflect", "rewind"]
 
 
+def test_success_window_spares_failures_long_after_the_last_success() -> None:
+    # One early success, then failures: rewound every other episode for ever by default; with
+    # success_window=3 only while the success is among the three episodes before.
+    lengths = [500, 30, 500, 500, 500, 500, 500, 500]
+    failed = (0, 2, 3, 4, 5, 6, 7)
+    by_default = decide_and_record(PaperRule(rewind_after=1), lengths, failed)
+    assert by_default == [None, None, "rewind", None, "rewind", None, "rewind", None]
+    recent = PaperRule(rewind_after=1, success_window=3)
+    assert decide_and_record(recent, lengths, failed) == [None, None, "rewind", None, "rewind", None, None, None]
+    with pytest.raises(ValueError, match="success_window"):
+        PaperRule(success_window=0)
+
+
 def test_history_window_forgets_an_early_long_episode() -> None:
     # The paper's episode 22: not rewound because stage one held longer episodes.
     lengths = [400, 300, 60, 50, 40, 45, 120]

@@ -318,12 +318,11 @@ def test_save_load_keeps_the_reward_scale_and_feature_statistics(tmp_path) -> No
     kwargs = dict(scale_rewards=True, kappa=2.0, policy_kwargs=dict(normalize_features=True, critic_bias=True))
     model = SelfReflectAC("BlendedPolicy", grid(step_reward=-0.1), seed=5, **kwargs)
     model.learn(400)
-    assert model.reward_scaler.stats.count == 400 and model.policy.feature_normalizer.count == 400
+    assert model.reward_scaler.count == 400 and model.policy.feature_normalizer.count == 400
     model.save(tmp_path / "scaled")
     loaded = SelfReflectAC.load(tmp_path / "scaled")
-    for name in ("trace", "stats.count", "stats.mean", "stats.m2"):
-        a, b = (th.as_tensor(eval(f"m.reward_scaler.{name}")) for m in (model, loaded))
-        assert th.equal(a, b), name
+    for name in ("trace", "count", "mean", "m2"):
+        assert getattr(model.reward_scaler, name) == getattr(loaded.reward_scaler, name), name
     assert th.equal(model.policy.feature_normalizer.m2, loaded.policy.feature_normalizer.m2)
     obs = np.eye(100, dtype=np.float32)[[7, 20, 95]]
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])

@@ -37,6 +37,7 @@ VisualHoming-v0:
   trace_lambda: 0.9
   trace_mode: conjugate
   cut_traces_on_exploration: false
+  scale_rewards: false
   kappa: null
   overshoot_bound: obgd
   exploration_initial_eps: 0.3

@@ -1,5 +1,7 @@
 """Streaming statistics for the online learner: a running mean and variance, and reward scaling by it."""
 
+import math
+
 import torch as th
 from torch import nn
 
@@ -54,33 +56,47 @@ class RunningMeanVar(nn.Module):
         return ((x - self.mean) / self._std["std"]).to(x.dtype)
 
 
-class RewardScaler(nn.Module):
+class RewardScaler:
     """
     Scale rewards by the running standard deviation of the discounted return, as streaming deep RL
     does (Elsayed, Vasan & Mahmood 2024, "ScaleReward"): within an episode u ← γ u + r, then
-    r / √(Var[u] + ε), the variance running over every step seen. Not centred: the sign of every
-    reward is kept.
+    r / max(√(Var[u] + ε), ``min_scale``), the variance running over every step seen (Welford's,
+    1 before two samples). Not centred: the sign of every reward is kept. The state is plain
+    floats, as this runs once per learning step; the algorithm saves it with its torch variables.
 
     :param gamma: the discount factor of the return
+    :param min_scale: the divisor is at least this (``1.0``: rewards are only ever scaled down, so
+        a sparse goal's first reward, when the spread of the return is still ~1/√steps, is not blown
+        up; ``0.0``: streaming deep RL's scaling)
+    :param epsilon: added to the variance before its square root
     """
 
-    trace: th.Tensor
-
-    def __init__(self, gamma: float) -> None:
-        super().__init__()
+    def __init__(self, gamma: float, min_scale: float = 1.0, epsilon: float = 1e-8) -> None:
         self.gamma = gamma
-        self.stats = RunningMeanVar(())
-        self.register_buffer("trace", th.zeros((), dtype=th.float64))
+        self.min_scale = min_scale
+        self.epsilon = epsilon
+        self.trace = 0.0
+        self.count = 0.0
+        self.mean = 0.0
+        self.m2 = 0.0
 
     def reset(self) -> None:
         """A new episode: its return starts from 0."""
-        self.trace.zero_()
+        self.trace = 0.0
+
+    def std(self) -> float:
+        """:return: √(variance of the returns seen + ε)"""
+        var = self.m2 / (self.count - 1) if self.count >= 2 else 1.0
+        return math.sqrt(var + self.epsilon)
 
     def scale(self, reward: float) -> float:
         """
         :param reward: the environment's reward
         :return: the scaled reward
         """
-        self.trace.mul_(self.gamma).add_(reward)
-        self.stats.update(self.trace)
-        return float(reward / self.stats.std())
+        self.trace = self.gamma * self.trace + reward
+        self.count += 1
+        delta = self.trace - self.mean
+        self.mean += delta / self.count
+        self.m2 += delta * (self.trace - self.mean)
+        return reward / max(self.std(), self.min_scale)

@@ -2,7 +2,8 @@
 The paper's configuration of SelfReflectAC, beside the constructor's defaults.
 
 The defaults learn wherever a user puts them (linear action values under a fixed critic readout,
-Watkins's trace cut, a proportional overshoot bound: ``docs/ALGORITHM.md``); the paper's method,
+Watkins's trace cut, rewards scaled down by the return's spread, an l2 overshoot bound:
+``docs/ALGORITHM.md``); the paper's method,
 exactly as its equations write it, is :func:`paper_hyperparameters`.
 """
 
@@ -25,6 +26,7 @@ PAPER_HYPERPARAMETERS: dict[str, Any] = dict(
     beta_rule="PR",
     lambda_max=0.9,
     cut_traces_on_exploration=False,
+    scale_rewards=False,
     kappa=None,
     overshoot_bound="obgd",
     exploration_initial_eps=0.3,

@@ -25,8 +25,8 @@ from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, La
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
 ActorUpdate = Literal["winner", "all"]
 ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
-OvershootBound = Literal["obgd", "proportional", "nlms"]
-OVERSHOOT_BOUNDS: tuple[str, ...] = ("obgd", "proportional", "nlms")
+OvershootBound = Literal["l2", "obgd", "proportional", "nlms"]
+OVERSHOOT_BOUNDS: tuple[str, ...] = ("l2", "obgd", "proportional", "nlms")
 
 
 def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
@@ -53,8 +53,9 @@ class SelfReflectAC(BaseAlgorithm):
     The defaults are the configuration that learns on gymnasium's discrete tasks without tuning: the
     actor layer holds linear action values Q(i) behind two hidden layers, the critic unit reads the
     winner with a fixed weight (V = Q(a)), traces are accumulating and cut when exploration leaves
-    the winner (Watkins's Q(λ)), and the step is bounded so that no update overshoots. The paper's
-    method exactly (sigmoid units, a sigmoid critic over all of them, conjugate traces) is
+    the winner (Watkins's Q(λ)), rewards are scaled down by the spread of the return when it
+    exceeds 1, and the step is bounded so that no update overshoots. The paper's method exactly
+    (sigmoid units, a sigmoid critic over all of them, conjugate traces) is
     ``SelfReflectAC("BlendedPolicy", env, **paper_hyperparameters())``; ``docs/ALGORITHM.md`` has both
     and the measurements that chose the defaults.
 
@@ -83,20 +84,24 @@ class SelfReflectAC(BaseAlgorithm):
         exploratory one must not take its TD errors (without the cut, Q(λ) diverges even on a table:
         ``docs/ALGORITHM.md``)
     :param scale_rewards: learn from rewards divided by the running standard deviation of the
-        discounted return (streaming deep RL's reward scaling), so that any reward convention gives
-        TD errors of order one; the episode returns reported stay the environment's
-    :param kappa: overshoot bound κ of the critic's step (streaming deep RL's ObGD): the step size
-        is α / max(1, α κ max(|δ|, 1) ‖e‖₁), so that one update cannot overshoot whatever the scale
-        of the features; ``None``: the plain step α
+        discounted return when it exceeds 1 (streaming deep RL's reward scaling, only ever
+        downward: CliffWalking's −100 becomes an error of order one, while a sparse goal's first
+        reward, met when that spread is still ~1/√steps, is not blown up); the episode returns
+        reported stay the environment's
+    :param kappa: overshoot bound κ of the step (streaming deep RL's ObGD, see
+        ``overshoot_bound``), so that one update cannot overshoot whatever the scale of the
+        features; ``None``: the plain step α
     :param actor_kappa: κ of the actor's step (default: ``kappa``)
-    :param overshoot_bound: how ``kappa`` bounds the step. ``"obgd"``: α / max(1, α κ max(|δ|, 1) ‖e‖₁),
+    :param overshoot_bound: how ``kappa`` bounds the step. ``"l2"``: α / max(1, α κ ‖e‖₂ ‖∇V(s_t)‖₂),
+        so that the first-order change of V(s) is at most |δ|/κ for every state whose gradient is
+        no larger than that of s_t (Cauchy–Schwarz); ``"obgd"``: α / max(1, α κ max(|δ|, 1) ‖e‖₁),
         streaming deep RL's, under which an update no longer grows with |δ| once |δ| > 1 (linear
         action values on unscaled CartPole rewards diverge with it: the terminal error −V is applied
         as a step of 1/κ while the small positive ones grow V); ``"proportional"``: α / max(1, α κ ‖e‖₁),
-        proportional to δ, and V(s) moves by at most |δ|/κ for gradients of size ≤ 1; ``"nlms"``:
-        α / max(1, α κ |e·∇V(s_t)|), normalised LMS: the first-order change of V(s_t) is at most
-        |δ|/κ whatever the number and size of the parameters (‖e‖₁ sums |∂V/∂θ| over every
-        parameter of the hidden layers and shrinks the step far below that)
+        V(s) moves by at most |δ|/κ for gradients of size ≤ 1 in every parameter (with hidden
+        layers ‖e‖₁ sums over ~10⁴ parameters and the step is far below that); ``"nlms"``:
+        α / max(1, α κ |e·∇V(s_t)|), normalised LMS: the change of V(s_t) alone is at most |δ|/κ
+        (unstable when e is nearly orthogonal to ∇V(s_t))
     :param exploration_fraction: fraction of training over which ε decays
     :param exploration_episodes: decay ε over this many episodes instead (a run stopped after N
         episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
@@ -139,10 +144,10 @@ class SelfReflectAC(BaseAlgorithm):
         actor_update: ActorUpdate = "winner",
         rho: float = 1.0,
         cut_traces_on_exploration: bool = True,
-        scale_rewards: bool = False,
+        scale_rewards: bool = True,
         kappa: float | None = 2.0,
         actor_kappa: float | None = None,
-        overshoot_bound: OvershootBound = "proportional",
+        overshoot_bound: OvershootBound = "l2",
         exploration_fraction: float = 0.5,
         exploration_episodes: int | None = None,
         exploration_initial_eps: float = 1.0,
@@ -270,10 +275,11 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
-        self.reward_scaler = RewardScaler(self.gamma)
+        # A loaded model brings its scaler's floats with its data (pickled, as SB3 does with its attributes).
+        self.reward_scaler: RewardScaler = getattr(self, "reward_scaler", None) or RewardScaler(self.gamma)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_critic_params", "_actor_params", "reward_scaler"]
+        return [*super()._excluded_save_params(), "_critic_params", "_actor_params"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         trace_tensors = [
@@ -281,8 +287,7 @@ class SelfReflectAC(BaseAlgorithm):
             for trace in ("critic_trace", "actor_trace")
             for tensor in ("trace", "prev_gradient", "prev_direction")
         ]
-        scaler = [f"reward_scaler.{name}" for name in ("trace", "stats.count", "stats.mean", "stats.m2")]
-        return ["policy"], [*trace_tensors, "critic_learning_trace", "actor_learning_trace", *scaler]
+        return ["policy"], [*trace_tensors, "critic_learning_trace", "actor_learning_trace"]
 
     # --- acting -----------------------------------------------------------------------------
 
@@ -453,21 +458,34 @@ class SelfReflectAC(BaseAlgorithm):
         Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, added to the learning traces and, if
         ``apply``, to the parameters at once.
         """
-        critic_trace = self.critic_trace.step(critic_gradient, td_error)
-        actor_trace = self.actor_trace.step(actor_gradient, td_error)
         progress = self._current_progress_remaining
-        critic_alpha = self._bounded(self.lr_schedule(progress), self.kappa, td_error, critic_trace, critic_gradient)
         actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
-        actor_alpha = self._bounded(
-            self.actor_lr_schedule(progress), actor_kappa, td_error, actor_trace, actor_gradient
+        groups = (
+            (
+                self.critic_trace,
+                critic_gradient,
+                self.lr_schedule,
+                self.kappa,
+                self._critic_params,
+                self.critic_learning_trace,
+            ),
+            (
+                self.actor_trace,
+                actor_gradient,
+                self.actor_lr_schedule,
+                actor_kappa,
+                self._actor_params,
+                self.actor_learning_trace,
+            ),
         )
-        critic_step = (critic_alpha * td_error) * critic_trace
-        actor_step = (actor_alpha * td_error) * actor_trace
-        if apply:
-            self._add_to(self._critic_params, critic_step)
-            self._add_to(self._actor_params, actor_step)
-        self.critic_learning_trace += critic_step
-        self.actor_learning_trace += actor_step
+        for trace, gradient, schedule, kappa, params, learning_trace in groups:
+            if not params:  # the unit head's critic: nothing to learn, and no time spent on it
+                continue
+            e = trace.step(gradient, td_error)
+            step = (self._bounded(schedule(progress), kappa, td_error, e, gradient) * td_error) * e
+            if apply:
+                self._add_to(params, step)
+            learning_trace += step
         self._n_updates += 1
         self.logger.record_mean("train/td_error", td_error)
         self.logger.record_mean("train/td_error_abs", abs(td_error))
@@ -483,13 +501,15 @@ class SelfReflectAC(BaseAlgorithm):
         self, alpha: float, kappa: float | None, td_error: float, trace: th.Tensor, gradient: th.Tensor
     ) -> float:
         """
-        The step size α, shrunk so that α κ max(|δ|, 1) ‖e‖₁ (ObGD), α κ ‖e‖₁ (proportional) or
-        α κ |e·∇V(s_t)| (NLMS) stays ≤ 1.
+        The step size α, shrunk so that α κ ‖e‖₂ ‖∇V(s_t)‖₂ (l2), α κ max(|δ|, 1) ‖e‖₁ (ObGD),
+        α κ ‖e‖₁ (proportional) or α κ |e·∇V(s_t)| (NLMS) stays ≤ 1.
         """
         if kappa is None:
             return alpha
         if self.overshoot_bound == "nlms":
             return alpha / max(1.0, alpha * kappa * abs(float(trace.dot(gradient))))
+        if self.overshoot_bound == "l2":
+            return alpha / max(1.0, alpha * kappa * float(trace.norm() * gradient.norm()))
         spread = max(abs(td_error), 1.0) if self.overshoot_bound == "obgd" else 1.0
         return alpha / max(1.0, alpha * kappa * spread * float(trace.abs().sum()))
 
