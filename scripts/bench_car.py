@@ -80,10 +80,13 @@ def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack:
     return algorithm(env=venv, seed=seed, device="cpu", **entry), venv
 
 
-def evaluate(model, venv, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int]) -> tuple[float, list]:
+def evaluate(
+    model, venv, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int], deterministic: bool = True
+) -> tuple[float, list]:
     """
-    Deterministic success, one episode per map, through the training pipeline with its
-    normalisation frozen (and its frame stack, and the policy's memory, reset per map).
+    Success, one episode per map, through the training pipeline with its normalisation frozen (and
+    its frame stack, and the policy's memory, reset per map); ``deterministic=False`` samples the
+    actions, as rl-zoo3's ``enjoy`` does for on-policy algorithms.
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize, unwrap_vec_normalize
 
@@ -100,7 +103,7 @@ def evaluate(model, venv, env_id: str, env_kwargs: dict[str, Any], map_seeds: li
         obs = env.reset()
         state, start, path, done = None, np.ones(1, bool), [env.get_attr("car_map")[0].start[:2]], False
         while not done:
-            action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+            action, state = model.predict(obs, state=state, episode_start=start, deterministic=deterministic)
             obs, _, dones, infos = env.step(action)
             start, done = dones, bool(dones[0])
             path.append(infos[0]["position"])
@@ -139,6 +142,7 @@ def train_and_evaluate(
     frame_stack: int | None,
     env_overrides: dict[str, Any] | None = None,
     hyper_overrides: dict[str, Any] | None = None,
+    deterministic: bool = True,
 ) -> dict[str, Any]:
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -158,7 +162,7 @@ def train_and_evaluate(
     start = time.perf_counter()
     model.learn(int(entry["n_timesteps"]), callback=Curve())
     seconds = time.perf_counter() - start
-    success, paths = evaluate(model, venv, env_id, entry.get("env_kwargs") or {}, map_seeds)
+    success, paths = evaluate(model, venv, env_id, entry.get("env_kwargs") or {}, map_seeds, deterministic)
     return dict(
         variant=variant, env_id=env_id, algo=algo, seed=seed, steps=int(entry["n_timesteps"]), success=success,
         seconds=seconds, curve=curve, paths=paths, maps=map_seeds,
@@ -268,6 +272,9 @@ def main() -> None:
     parser.add_argument(
         "--u-hyper", nargs="*", default=[], help="the U learners' hyperparameter KEY=VALUE overrides: n_steps=128"
     )
+    parser.add_argument(
+        "--stochastic-eval", action="store_true", help="held-out episodes with sampled actions (rl-zoo3 enjoy's A2C)"
+    )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
     add_sweep_arguments(parser)
@@ -298,7 +305,9 @@ def main() -> None:
         for seed in range(args.seeds):
             kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
             digest = configuration("a2c.yml", "SonarCar-v0", {}, {})
-            jobs.append(Job(f"held_out/a2c_{digest}/seed_{seed}", dict(kwargs, seed=seed, map_seeds=HELD_OUT)))
+            folder = f"a2c_{digest}{'_stochastic' if args.stochastic_eval else ''}"
+            kwargs.update(seed=seed, map_seeds=HELD_OUT, deterministic=not args.stochastic_eval)
+            jobs.append(Job(f"held_out/{folder}/seed_{seed}", kwargs))
     overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_env)}
     hyper = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_hyper)}
     if "u_family" in args.only:
