@@ -273,7 +273,7 @@ def main() -> None:
         "--u-hyper", nargs="*", default=[], help="the U learners' hyperparameter KEY=VALUE overrides: n_steps=128"
     )
     parser.add_argument(
-        "--stochastic-eval", action="store_true", help="held-out episodes with sampled actions (rl-zoo3 enjoy's A2C)"
+        "--stochastic-eval", action="store_true", help="sampled held-out actions (enjoy's default for A2C, PPO)"
     )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
@@ -316,9 +316,10 @@ def main() -> None:
             digest = configuration(algo_file, "SonarCarUTrap-v0", overrides, hyper)
             for seed in range(args.u_seeds):
                 kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")
-                key = f"u_family/{algo}{'_stack' + str(frames) if frames else ''}_{digest}/seed_{seed}"
+                folder = f"{algo}{'_stack' + str(frames) if frames else ''}_{digest}"
+                key = f"u_family/{folder}{'_stochastic' if args.stochastic_eval else ''}/seed_{seed}"
                 kwargs.update(frame_stack=frames, seed=seed, map_seeds=HELD_OUT, env_overrides=overrides)
-                kwargs.update(hyper_overrides=hyper)
+                kwargs.update(hyper_overrides=hyper, deterministic=not args.stochastic_eval)
                 jobs.append(Job(key, kwargs))
     sweep = run_sweep(train_and_evaluate, jobs, out / "jobs", args.workers, args.backend, args.address)
     runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
