@@ -62,7 +62,8 @@ class RewardScaler:
     does (Elsayed, Vasan & Mahmood 2024, "ScaleReward"): within an episode u ← γ u + r, then
     r / max(√(Var[u] + ε), ``min_scale``), the variance running over every step seen (Welford's,
     1 before two samples). Not centred: the sign of every reward is kept. The state is plain
-    floats, as this runs once per learning step; the algorithm saves it with its torch variables.
+    floats, as this runs once per learning step (the Welford update of :class:`RunningMeanVar`
+    without a tensor operation per step); the algorithm pickles it with its data.
 
     :param gamma: the discount factor of the return
     :param min_scale: the divisor is at least this (``1.0``: rewards are only ever scaled down, so

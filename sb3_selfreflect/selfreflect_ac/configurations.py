@@ -3,8 +3,8 @@ The paper's configuration of SelfReflectAC, beside the constructor's defaults.
 
 The defaults learn wherever a user puts them (linear action values under a fixed critic readout,
 Watkins's trace cut, rewards scaled down by the return's spread, an l2 overshoot bound:
-``docs/ALGORITHM.md``); the paper's method,
-exactly as its equations write it, is :func:`paper_hyperparameters`.
+``docs/ALGORITHM.md``); the paper's method, exactly as its equations write it, is
+:func:`paper_hyperparameters`.
 """
 
 from typing import Any

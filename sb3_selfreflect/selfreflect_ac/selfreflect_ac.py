@@ -217,6 +217,8 @@ class SelfReflectAC(BaseAlgorithm):
         self._episode_length = 0
         self._episode_return = 0.0
         self._decision_pending = False
+        # Plain floats, saved with the model's data: a load replaces this one before _setup_model runs.
+        self.reward_scaler = RewardScaler(self.gamma)
         if _init_setup_model:
             self._setup_model()
 
@@ -275,8 +277,6 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
-        # A loaded model brings its scaler's floats with its data (pickled, as SB3 does with its attributes).
-        self.reward_scaler: RewardScaler = getattr(self, "reward_scaler", None) or RewardScaler(self.gamma)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_critic_params", "_actor_params"]
@@ -460,32 +460,14 @@ class SelfReflectAC(BaseAlgorithm):
         """
         progress = self._current_progress_remaining
         actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
-        groups = (
-            (
-                self.critic_trace,
-                critic_gradient,
-                self.lr_schedule,
-                self.kappa,
-                self._critic_params,
-                self.critic_learning_trace,
-            ),
-            (
-                self.actor_trace,
-                actor_gradient,
-                self.actor_lr_schedule,
-                actor_kappa,
-                self._actor_params,
-                self.actor_learning_trace,
-            ),
-        )
-        for trace, gradient, schedule, kappa, params, learning_trace in groups:
-            if not params:  # the unit head's critic: nothing to learn, and no time spent on it
-                continue
-            e = trace.step(gradient, td_error)
-            step = (self._bounded(schedule(progress), kappa, td_error, e, gradient) * td_error) * e
-            if apply:
-                self._add_to(params, step)
-            learning_trace += step
+        self._update_group(
+            self.critic_trace, critic_gradient, self.lr_schedule(progress), self.kappa,
+            self._critic_params, self.critic_learning_trace, td_error, apply,
+        )  # fmt: skip
+        self._update_group(
+            self.actor_trace, actor_gradient, self.actor_lr_schedule(progress), actor_kappa,
+            self._actor_params, self.actor_learning_trace, td_error, apply,
+        )  # fmt: skip
         self._n_updates += 1
         self.logger.record_mean("train/td_error", td_error)
         self.logger.record_mean("train/td_error_abs", abs(td_error))
@@ -496,6 +478,26 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/beta_{name}", trace.beta)
                 self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
+
+    def _update_group(
+        self,
+        trace: EligibilityTrace,
+        gradient: th.Tensor,
+        alpha: float,
+        kappa: float | None,
+        params: list[nn.Parameter],
+        learning_trace: th.Tensor,
+        td_error: float,
+        apply: bool,
+    ) -> None:
+        """One parameter group's trace and step; the step goes into its learning trace in place."""
+        if not params:  # the unit head's critic: nothing to learn, and no time spent on it
+            return
+        e = trace.step(gradient, td_error)
+        step = (self._bounded(alpha, kappa, td_error, e, gradient) * td_error) * e
+        if apply:
+            self._add_to(params, step)
+        learning_trace += step
 
     def _bounded(
         self, alpha: float, kappa: float | None, td_error: float, trace: th.Tensor, gradient: th.Tensor
