@@ -105,8 +105,9 @@ def make_arena(
         raise ValueError(f"texture={texture!r} is unknown; expected one of {TEXTURES}")
     if not size >= 1.6:
         raise ValueError(f"size={size!r} must be at least 1.6 m (the robot needs room to pass the barrier)")
-    if not 0.35 <= barrier_gap <= size / 2:
-        raise ValueError(f"barrier_gap={barrier_gap!r} must lie in [0.35, size / 2] metres")
+    widest = size - 0.3 if layout == "barrier" else size / 2
+    if not 0.35 <= barrier_gap <= widest:
+        raise ValueError(f"barrier_gap={barrier_gap!r} must lie in [0.35, {widest:g}] metres for layout={layout!r}")
     for name, value in (("wall_height", wall_height), ("barrier_height", barrier_height)):
         if not value > 0:
             raise ValueError(f"{name}={value!r} must be > 0")
@@ -128,7 +129,10 @@ def make_arena(
             else:  # west
                 blocks.append(Block((-half - thick, along), (thick, panel / 2), wall_height, rgba))
 
-    home = (-0.3 * size, 0.32 * size, np.pi / 2)
+    # Home stays 0.43 m from the poster's wall whatever the size: closer, its views show nothing
+    # but the poster's stripes, and close-ups of panelled walls pass for it (1.6 m arena: 4 % of
+    # views elsewhere scored DeepNRB >= 0.97).
+    home = (-0.3 * size, half - 0.432, np.pi / 2)
     start = (-0.3 * size, -0.33 * size, np.pi / 2)
     barriers: list[int] = []
     length = size - barrier_gap

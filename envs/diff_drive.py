@@ -80,7 +80,10 @@ class DiffDriveRobot:
         c, s = self.client, self.spec
         hx, hy, hz = s.chassis_half
         chassis_z = s.wheel_radius + 0.012  # chassis centre above the floor
-        chassis = c.createCollisionShape(p.GEOM_BOX, halfExtents=[hx, hy, hz])
+        # The footprint collides as its bounding circle, the oracle's model: turning in place is then
+        # never blocked. With the box, a robot that drove up to a wall could not sweep its front
+        # corners round and stayed wedged for good (39 of 40 random walks behind a low barrier).
+        chassis = c.createCollisionShape(p.GEOM_CYLINDER, radius=s.radius, height=2 * hz)
         chassis_visual = c.createVisualShape(p.GEOM_BOX, halfExtents=[hx, hy, hz], rgbaColor=[0.95, 0.55, 0.1, 1])
         wheel = c.createCollisionShape(p.GEOM_CYLINDER, radius=s.wheel_radius, height=0.02)
         wheel_visual = c.createVisualShape(

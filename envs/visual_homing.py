@@ -14,6 +14,19 @@ from envs.oracle import Motion, geodesic_field, shortest_actions
 from envs.topdown import TopDownCanvas
 
 
+def shows_home_poster(image: np.ndarray, min_pixels: int = 20) -> bool:
+    """
+    Whether a camera image shows the home poster: at least ``min_pixels`` of its saturated red
+    (nothing else in the arena is that red), so a wall or a barrier in the way counts.
+
+    :param image: (H, W, 3) uint8 camera image
+    :param min_pixels: how many red pixels make a sighting
+    """
+    rgb = np.asarray(image, dtype=np.int32)
+    red = (rgb[..., 0] > 100) & (rgb[..., 0] > 3 * rgb[..., 1]) & (rgb[..., 0] > 3 * rgb[..., 2])
+    return bool(red.sum() >= min_pixels)
+
+
 def _wrap(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 

@@ -27,23 +27,25 @@ from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
+from sb3_selfreflect.vision.simulated import FeatureFit
 
 VARIANTS: dict[str, dict[str, Any]] = {
-    "SelfReflectAC (conjugate, reflect + rewind)": {},
+    # The protocol's SelfReflectAC: the constructor's defaults (Watkins's Q(λ), accumulating traces)
+    # on the paper's reward mix, with reflect and rewind.
+    "SelfReflectAC (reflect + rewind)": {},
     "SelfReflectAC, no reflection": dict(reflection_kwargs=None),
     "SelfReflectAC, reflect only": dict(reflection_kwargs=dict(allow_rewind=False)),
     "SelfReflectAC, rewind only": dict(reflection_kwargs=dict(allow_reflect=False)),
-    "SelfReflectAC, accumulating traces": dict(algo_kwargs=dict(trace_mode="accumulating")),
-    # ε by SB3's step schedule (the protocol's default before it annealed over the 30 episodes), and
-    # the paper's stage 1 without reflection (episodes 1-9).
-    "SelfReflectAC, ε by steps": dict(algo_kwargs=dict(exploration_episodes=None)),
+    # The defaults' traces accumulate; the paper's are conjugate.
+    "SelfReflectAC, conjugate traces": dict(algo_kwargs=dict(trace_mode="conjugate")),
+    # The paper's stage 1 without reflection (episodes 1-9).
     "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=dict(reflect_after=9)),
-    # The constructor's defaults (Watkins's Q(λ) on linear action values) instead of the paper's configuration.
-    "SelfReflectAC, defaults": dict(paper_configuration=False),
-    # The same with a time cost: +0.07 per step was the shift for the sigmoid critic at γ = 0.9; at
-    # the defaults' γ = 0.99 it makes 500 steps worth ~7 against 1 for arriving, and a learner that
-    # learns fast enough then avoids home.
-    "SelfReflectAC, defaults, time cost": dict(paper_configuration=False, reward_kwargs=dict(step_reward=-0.01)),
+    # The pooled maps h_f(s) beside the similarities in the feature vector.
+    "SelfReflectAC, pooled codes": dict(fit=dict(feature_kwargs=dict(include_codes=True))),
+    # A touch sensor: a bump bit after the features.
+    "SelfReflectAC, bump feature": dict(observe_bumps=True),
+    # The paper's configuration (sigmoid units and critic, conjugate traces) on the shifted reward.
+    "SelfReflectAC, paper configuration": dict(paper_configuration=True),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }
@@ -52,7 +54,8 @@ VARIANTS: dict[str, dict[str, Any]] = {
 def run_one(name: str, seed: int, records: str, world: dict[str, Any]) -> dict[str, Any]:
     """Run one (variant, seed, world) in a worker with one torch thread; its records go to ``records``."""
     th.set_num_threads(1)
-    config = ProtocolConfig(seed=seed, env_kwargs=world, **VARIANTS[name])
+    settings = dict(VARIANTS[name])
+    config = ProtocolConfig(seed=seed, env_kwargs=world, fit=FeatureFit(**settings.pop("fit", {})), **settings)
     result = run_protocol(config, records, False)
     return dict(measures(name, seed, result), world=world)
 
@@ -72,6 +75,8 @@ def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
         cooldown_steps=[r.length for r in cooldown],
         cooldown_oracle=oracle,
         train_success=float(np.mean([r.success for r in train])),
+        # The paper: home in 35 of 35 episodes, "a desired orientation" (home in view) in 80 %.
+        orientation=float(np.mean([bool(r.end_info["orientation_ok"]) for r in records])),
         stages=[s["mean_steps"] for s in result["stages"]],
         seconds=result["seconds"]["total"],
     )
@@ -98,6 +103,7 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 spl_ci=spl_iqm[1:],
                 steps_over_oracle_median=float(np.median(ratios)) if ratios else None,
                 train_success_median=float(np.median([r["train_success"] for r in mine])),
+                orientation_median=float(np.median([r.get("orientation", np.nan) for r in mine])),
                 stage_means=np.mean([r["stages"] for r in mine], axis=0).round(1).tolist(),
                 seconds_median=float(np.median([r["seconds"] for r in mine])),
             )
@@ -132,15 +138,15 @@ def paired(runs: list[dict[str, Any]]) -> list[str]:
 def markdown(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| variant | seeds | cool-down success IQM [95 % CI] | median | SPL IQM [95 % CI] | steps / oracle "
-        "(successes, median) | training success (median) | stage means (steps) |",
-        "|---|---|---|---|---|---|---|---|",
+        "(successes, median) | training success (median) | home in view at the end (median) | stage means (steps) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = "–" if r["steps_over_oracle_median"] is None else f"{r['steps_over_oracle_median']:.2f}"
         lines.append(
             f"| {r['variant']} | {r['seeds']} | {r['success_iqm']:.2f} [{r['success_ci'][0]:.2f}, "
             f"{r['success_ci'][1]:.2f}] | {r['success_median']:.2f} | {r['spl_iqm']:.2f} [{r['spl_ci'][0]:.2f}, "
-            f"{r['spl_ci'][1]:.2f}] | {ratio} | {r['train_success_median']:.2f} | "
+            f"{r['spl_ci'][1]:.2f}] | {ratio} | {r['train_success_median']:.2f} | {r['orientation_median']:.2f} | "
             f"{' / '.join(f'{m:.0f}' for m in r['stage_means'])} |"
         )
     return "\n".join(lines)

@@ -9,8 +9,8 @@ import yaml
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import A2C
 
-from sb3_selfreflect import SelfReflectAC, paper_hyperparameters
-from sb3_selfreflect.experiments.protocol import SELFREFLECT_PRESET
+from sb3_selfreflect import SelfReflectAC
+from sb3_selfreflect.experiments.protocol import SELFREFLECT_PRESET, ProtocolConfig
 from sb3_selfreflect.experiments.zoo import ZOO_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,13 +76,9 @@ def test_the_protocol_preset_names_only_its_differences() -> None:
     assert SELFREFLECT_PRESET and all(defaults[k] != v for k, v in SELFREFLECT_PRESET.items())
 
 
-def test_the_visual_homing_yaml_entry_is_the_papers_configuration() -> None:
-    # YAML cannot call paper_hyperparameters(): its copy must stay equal to it (the actor step is the
-    # protocol's, scaled to the features).
+def test_the_visual_homing_yaml_entry_is_the_protocols_selfreflect_ac() -> None:
+    # YAML cannot call make_model(): its entry must stay what the protocol builds, the constructor's
+    # defaults with the protocol's preset and ε annealed over the 30 training episodes.
     entry = yaml.safe_load((ROOT / "zoo_configs" / "selfreflect_ac.yml").read_text())["VisualHoming-v0"]
-    paper = paper_hyperparameters()
-    policy_kwargs = eval(entry["policy_kwargs"])  # rl-zoo3 evaluates this string the same way
-    assert policy_kwargs == paper.pop("policy_kwargs")
-    paper.pop("actor_learning_rate")
-    defaults = constructor_defaults(SelfReflectAC)  # the entry names only what differs from them
-    assert {key: entry.get(key, defaults[key]) for key in paper} == paper
+    hyperparameters = {k: v for k, v in entry.items() if k not in ZOO_KEYS}
+    assert hyperparameters == {**SELFREFLECT_PRESET, "exploration_episodes": ProtocolConfig().training_episodes}

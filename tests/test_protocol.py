@@ -5,11 +5,20 @@ import subprocess
 import sys
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 import yaml
 
+from envs.visual_homing import shows_home_poster
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
-from sb3_selfreflect.experiments.protocol import PROTOCOL_WORLD, ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect.experiments.protocol import (
+    PROTOCOL_WORLD,
+    ProtocolConfig,
+    protocol_record,
+    protocol_world,
+    run_protocol,
+)
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.vision.simulated import FeatureFit
 
@@ -89,3 +98,34 @@ def test_yaml_visual_homing_worlds_are_the_protocols() -> None:
     for name in ("selfreflect_ac.yml", "a2c.yml"):
         entry = yaml.safe_load((ROOT / "zoo_configs" / name).read_text())["VisualHoming-v0"]
         assert entry["env_kwargs"] == {**PROTOCOL_WORLD, "terminate_on_success": False}, name
+
+
+def test_the_protocol_world_is_the_papers_behind_a_low_barrier() -> None:
+    env = gym.make("VisualHoming-v0", **PROTOCOL_WORLD)
+    world = env.unwrapped
+    spec = world.spec_arena
+    rects = np.array(
+        [
+            (b.center[0] - b.half[0], b.center[1] - b.half[1], b.center[0] + b.half[0], b.center[1] + b.half[1])
+            for b in (spec.blocks[i] for i in spec.barriers)
+        ]
+    )
+    assert max(spec.blocks[i].height for i in spec.barriers) < world.robot.spec.camera_height
+    for seed in range(10):
+        _, info = env.reset(seed=seed)
+        start, home = np.array(info["pose"][:2]), np.array(spec.home[:2])
+        line = start + np.linspace(0, 1, 200)[:, None] * (home - start)
+        inside = [
+            (line[:, 0] >= r[0]) & (line[:, 0] <= r[2]) & (line[:, 1] >= r[1]) & (line[:, 1] <= r[3]) for r in rects
+        ]
+        assert np.any(inside), "the straight line home crosses the barrier"
+        assert info["oracle_steps"] >= 8 and not info["is_success"]
+        assert shows_home_poster(world.camera()), "the camera sees the home poster over the barrier"
+    env.close()
+
+
+def test_an_episode_at_the_step_cap_is_a_failure_even_at_home() -> None:
+    info = {"is_success": True, "episode": {"l": 500, "r": -5.0}, "orientation_ok": True}
+    assert not protocol_record(0, info, truncated=True, learned=False).success
+    assert protocol_record(0, {**info, "episode": {"l": 40, "r": 0.5}}, truncated=False, learned=False).success
+    assert not protocol_record(0, {**info, "is_success": False}, truncated=False, learned=True).success

@@ -118,6 +118,18 @@ def test_features_shape_range_and_nrb_of_goal_views(model, goal_views) -> None:
     assert filter_model.n_features == 45
 
 
+def test_include_codes_appends_the_pooled_maps(model, exploration, goal_views, tmp_path) -> None:
+    with_codes = DeepNRBFeatures(epochs=600, seed=0, include_codes=True).fit(exploration, goal_views)
+    features, nrb = with_codes.features_and_nrb(exploration[:7])
+    plain, plain_nrb = model.features_and_nrb(exploration[:7])
+    assert with_codes.n_features == model.n_features + 9 * 12 == features.shape[1]
+    np.testing.assert_array_equal(features[:, : model.n_features], plain)
+    np.testing.assert_array_equal(features[:, model.n_features :], model.codes(exploration[:7]).reshape(7, -1))
+    np.testing.assert_array_equal(nrb, plain_nrb)
+    loaded = DeepNRBFeatures.load(with_codes.save(tmp_path / "codes"))
+    np.testing.assert_array_equal(loaded.features(exploration[:7]), features)
+
+
 def test_deep_nrb_is_lower_far_from_home_and_rises_along_the_oracle_path(world, model) -> None:
     env = world.unwrapped
     env.reset(seed=3)
@@ -213,6 +225,22 @@ def test_wrapper_spaces_checkers_and_ground_truth(world, model) -> None:
     _, _, terminated, truncated, info = env.step(FORWARD)
     assert not terminated and not truncated
     assert {"is_success", "orientation_ok", "pose", "deep_nrb", "visual_home"} <= set(info)
+
+
+def test_wrapper_can_observe_bumps(world, model) -> None:
+    env = VisualGoalWrapper(world, model, observe_bumps=True)
+    assert env.observation_space.shape == (541,)
+    observation, _ = env.reset(options={"pose": (0.0, 0.9, np.pi / 2)})  # facing the north wall
+    assert observation[-1] == 0.0
+    np.testing.assert_array_equal(observation[:-1], model.features(world.unwrapped.camera())[0])
+    bumps = []
+    for _ in range(3):
+        observation, _, _, _, info = env.step(FORWARD)
+        bumps.append(info["collided"])
+        assert observation[-1] == float(info["collided"])
+    assert bumps[-1], "it reached the wall"
+    observation, _, _, _, info = env.step(TURN_LEFT)
+    assert not info["collided"] and observation[-1] == 0.0
 
 
 def test_wrapper_ends_the_episode_when_the_agent_thinks_it_is_home(world, model) -> None:

@@ -10,7 +10,7 @@ import envs  # noqa: F401  (registers the ids)
 from envs.arena import make_arena
 from envs.diff_drive import DiffDriveRobot
 from envs.oracle import circle_hits_rects, geodesic_field, interior_rects
-from envs.visual_homing import VisualHomingEnv
+from envs.visual_homing import VisualHomingEnv, shows_home_poster
 
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 
@@ -118,12 +118,13 @@ def test_barrier_forces_a_detour() -> None:
 def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> None:
     world = gym.make("VisualHoming-v0", forward_step=forward_step, **NOISE_FREE)
     half = world.unwrapped.spec_arena.size / 2
+    reach = world.unwrapped.robot.spec.radius  # the footprint collides as its bounding circle
     world.reset(options={"pose": (0.0, 0.6, np.pi / 2)})  # facing the north wall
     collisions = []
     for _ in range(6):
         _, reward, _, _, info = world.step(0)
         collisions.append(info["collided"])
-        front = info["pose"][1] + world.unwrapped.robot.spec.chassis_half[0]
+        front = info["pose"][1] + reach
         assert front < half, "never into the wall"
         if info["collided"]:
             assert reward < 0 and front > half - 0.02, "stops just before the wall"
@@ -133,15 +134,23 @@ def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> N
     world.reset(options={"pose": (-0.5, -0.3, np.pi / 2)})
     _, _, _, _, info = world.step(0)
     barrier_face = -0.04 * world.unwrapped.spec_arena.size - 0.03
-    assert info["collided"] and info["pose"][1] + world.unwrapped.robot.spec.chassis_half[0] < barrier_face
+    assert info["collided"] and barrier_face - 0.02 < info["pose"][1] + reach < barrier_face
     world.close()
 
 
-def test_turning_next_to_a_wall_is_blocked_by_the_corners() -> None:
+def test_a_robot_pressed_against_a_wall_can_still_turn_away() -> None:
+    # With a box footprint its front corners could not sweep round: 39 of 40 random walks behind a
+    # low barrier ended wedged against it for good.
     world = gym.make("VisualHoming-v0", turn_angle=90.0, **NOISE_FREE)
-    world.reset(options={"pose": (0.0, 1.125, 0.0)})  # heading east, its side 5 mm from the north wall
-    _, _, _, _, info = world.step(1)
-    assert info["collided"] and abs(info["pose"][2]) < np.deg2rad(90)
+    world.reset(options={"pose": (0.0, 0.9, np.pi / 2)})
+    for _ in range(3):
+        _, _, _, _, info = world.step(0)
+    assert info["collided"], "it drove up to the north wall"
+    for action, heading in ((1, np.pi), (2, np.pi / 2), (2, 0.0)):
+        _, _, _, _, info = world.step(action)
+        assert not info["collided"] and abs(info["pose"][2] - heading) < 1e-9
+    _, _, _, _, info = world.step(0)
+    assert not info["collided"] and info["pose"][0] > 0.2, "and drive off along the wall"
 
 
 def test_reset_pose_inside_a_wall_is_an_error(env) -> None:
@@ -273,3 +282,16 @@ def test_world_variations_change_the_views() -> None:
         world.close()
     for name in ("palette", "plain", "dim"):
         assert np.abs(views[name] - views["default"]).mean() > 3, name
+
+
+def test_home_poster_sighting_sees_occlusion() -> None:
+    tall = gym.make("VisualHoming-v0", **NOISE_FREE)  # a 0.2 m barrier, above the 0.11 m camera
+    low = gym.make("VisualHoming-v0", barrier_height=0.06, **NOISE_FREE)
+    home = tall.unwrapped.spec_arena.home
+    for env in (tall, low):
+        env.reset(options={"pose": home})
+        assert shows_home_poster(env.unwrapped.camera())
+        env.reset(options={"pose": (home[0], home[1], home[2] + np.pi)})
+        assert not shows_home_poster(env.unwrapped.camera()), "facing away"
+    assert not shows_home_poster(tall.reset(seed=0)[0]), "the tall barrier hides it from the start"
+    assert shows_home_poster(low.reset(seed=0)[0]), "over the low one it is in view"

@@ -31,10 +31,13 @@ SonarCarUTrap-v0:
 # A2C on the paper's task, the same DeepNRB features and reward as SelfReflectAC.
 VisualHoming-v0:
   env_kwargs:
-    layout: open
-    forward_step: 0.12
+    layout: barrier
+    arena_size: 1.8
+    barrier_gap: 1.1
+    barrier_height: 0.06
+    forward_step: 0.15
     goal_radius: 0.4
-    goal_heading_tolerance: 30.0
+    goal_heading_tolerance: null
     terminate_on_success: false
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:

@@ -16,10 +16,13 @@ GridHoming-v0:
 # (goal views + an exploratory run) into the file below the first time, then reused.
 VisualHoming-v0:
   env_kwargs:
-    layout: open
-    forward_step: 0.12
+    layout: barrier
+    arena_size: 1.8
+    barrier_gap: 1.1
+    barrier_height: 0.06
+    forward_step: 0.15
     goal_radius: 0.4
-    goal_heading_tolerance: 30.0
+    goal_heading_tolerance: null
     terminate_on_success: false   # the agent decides it is home (DeepNRB >= 0.97)
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:
@@ -30,17 +33,7 @@ VisualHoming-v0:
         every: 5
   n_timesteps: 15000
   policy: BlendedPolicy
-  # The paper's configuration (sb3_selfreflect.paper_hyperparameters), as the protocol runs it.
-  learning_rate: 0.5
-  actor_learning_rate: 0.04       # 50 / mean |F|^2 of the exploration images (~1200)
-  gamma: 0.9
-  trace_lambda: 0.9
-  trace_mode: conjugate
-  cut_traces_on_exploration: false
-  scale_rewards: false
-  kappa: null
-  overshoot_bound: obgd
-  exploration_initial_eps: 0.3
-  policy_kwargs: "dict(net_arch=[], with_bias=False, normalize_features=False, actor_activation='sigmoid',
-    critic_activation='sigmoid', critic_head='weighted')"
+  # The protocol's SelfReflectAC: the constructor's defaults on the paper's reward mix, ε annealed
+  # over the 30 training episodes (sb3-selfreflect paper --paper-configuration runs the paper's).
+  exploration_episodes: 30
   success_key: null               # success = ended by the visual goal, not the simulator's ground truth

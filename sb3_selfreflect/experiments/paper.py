@@ -26,6 +26,11 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", type=Path, help="also write the per-episode records and stages here")
     parser.add_argument("--algo", choices=ALGORITHMS, default="selfreflect_ac")
     parser.add_argument("--no-reflection", action="store_true", help="the ablation: no reflect, no rewind")
+    parser.add_argument(
+        "--paper-configuration",
+        action="store_true",
+        help="SelfReflectAC as the paper's equations write it (sigmoid critic, shifted reward) instead of its defaults",
+    )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
     return parser
 
@@ -35,7 +40,13 @@ def main(argv: list[str]) -> None:
     args = parser().parse_args(argv)
     reflection: dict[str, Any] | None = None if args.no_reflection or args.algo != "selfreflect_ac" else {}
     world = protocol_world(args.world)
-    config = ProtocolConfig(seed=args.seed, algo=args.algo, env_kwargs=world, reflection_kwargs=reflection)
+    config = ProtocolConfig(
+        seed=args.seed,
+        algo=args.algo,
+        env_kwargs=world,
+        reflection_kwargs=reflection,
+        paper_configuration=args.paper_configuration,
+    )
     out = args.out / f"seed_{args.seed}"
     result = run_protocol(config, out)
     if args.json:

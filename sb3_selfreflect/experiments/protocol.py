@@ -27,14 +27,23 @@ from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
-from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
+from sb3_selfreflect.vision.visual_goal import SIGMOID_CRITIC_REWARD, VisualGoalWrapper
 
 ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 
-# The world of the experiment: "home" means near home *and* facing the poster, as the goal views do.
-# No barrier and 0.12 m steps (about the paper's 13 steps home): behind a barrier nothing learns
-# in 30 episodes (docs/PROTOCOL.md). The YAML's VisualHoming-v0 entries use the same world.
-PROTOCOL_WORLD: dict[str, Any] = dict(layout="open", forward_step=0.12, goal_radius=0.4, goal_heading_tolerance=30.0)
+# The world of the experiment (docs/PROTOCOL.md, docs/WORLDS.md): the robot starts behind a barrier
+# that blocks the straight line home, low enough (6 cm) for its 11 cm camera to see the home poster
+# over it, in a 1.8 m arena with 0.15 m steps (the oracle needs 10-14 actions; the paper's cool-down
+# took 13.4). Home = within 0.4 m, as the paper counts it; facing home is recorded apart.
+PROTOCOL_WORLD: dict[str, Any] = dict(
+    layout="barrier",
+    arena_size=1.8,
+    barrier_gap=1.1,
+    barrier_height=0.06,
+    forward_step=0.15,
+    goal_radius=0.4,
+    goal_heading_tolerance=None,
+)
 # Where the protocol's SelfReflectAC differs from its configuration: success is what the agent sees
 # (the visual goal ended the episode), not the simulator's ground truth.
 SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None)
@@ -74,11 +83,15 @@ class ProtocolConfig:
     :param algo: ``"selfreflect_ac"``, or ``"a2c"``/``"ppo"`` (SB3, same features and episodes)
     :param env_kwargs: keyword arguments of ``VisualHoming-v0``
     :param fit: goal views, exploratory run and feature model
-    :param reward_kwargs: keyword arguments of :class:`VisualReward`
+    :param reward_kwargs: keyword arguments of :class:`VisualReward` (the paper's configuration
+        adds :data:`SIGMOID_CRITIC_REWARD` under them)
+    :param observe_bumps: the features end with a bump bit (:class:`VisualGoal`)
     :param algo_kwargs: hyperparameters of the algorithm (for SelfReflectAC, on top of its
         configuration and :data:`SELFREFLECT_PRESET`)
     :param paper_configuration: SelfReflectAC in the paper's configuration
-        (:func:`paper_hyperparameters`); ``False``: with the constructor's defaults
+        (:func:`paper_hyperparameters`, sigmoid critic, shifted reward); ``False`` (default): with the
+        constructor's defaults, which take the paper's reward mix as it is (behind the barrier the
+        paper's configuration never learned: ``docs/BENCHMARKS.md``)
     :param actor_step: in the paper's configuration, SelfReflectAC's ``actor_learning_rate`` is
         ``actor_step`` / mean ‖F‖² of the exploration images (unless ``algo_kwargs`` sets it): the
         same effective step as ``actor_learning_rate=50`` on one-hot features
@@ -94,8 +107,9 @@ class ProtocolConfig:
     env_kwargs: dict[str, Any] = field(default_factory=lambda: dict(PROTOCOL_WORLD))
     fit: FeatureFit = field(default_factory=FeatureFit)
     reward_kwargs: dict[str, Any] = field(default_factory=dict)
+    observe_bumps: bool = False
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
-    paper_configuration: bool = True
+    paper_configuration: bool = False
     actor_step: float = 50.0
     reflection_kwargs: dict[str, Any] | None = field(default_factory=dict)
     training_episodes: int = 30
@@ -110,6 +124,23 @@ class ProtocolConfig:
         for name in ("training_episodes", "max_episode_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+
+
+def protocol_record(index: int, info: dict[str, Any], truncated: bool, **kwargs: Any) -> EpisodeRecord:
+    """
+    The :class:`EpisodeRecord` of a protocol episode. Success is the paper's: home by ground truth
+    when the episode ends, before the step cap ("allowed to run for a 500 steps before the episode
+    is considered a failure"); a robot that wanders into the goal radius at the cap without
+    stopping has not arrived.
+
+    :param index: episode index, from 0
+    :param info: the last step's info
+    :param truncated: the episode hit the step cap
+    :param kwargs: further fields of :meth:`EpisodeRecord.from_info`
+    """
+    record = EpisodeRecord.from_info(index, info, truncated, keep=GROUND_TRUTH_KEYS, **kwargs)
+    record.success = record.success and not truncated
+    return record
 
 
 def show_episode(progress: tqdm, record: EpisodeRecord) -> None:
@@ -134,13 +165,12 @@ class EpisodeRecorder(BaseCallback):
     def _on_step(self) -> bool:
         if self.locals["dones"][0]:
             info = self.locals["infos"][0]
-            record = EpisodeRecord.from_info(
+            record = protocol_record(
                 len(self.records),
                 info,
                 truncated=bool(info.get("TimeLimit.truncated", False)),
                 learned=True,
                 end_timestep=self.num_timesteps,
-                keep=GROUND_TRUTH_KEYS,
             )
             self.records.append(record)
             show_episode(self.progress, record)
@@ -179,9 +209,7 @@ def cooldown(
         while not (terminated or truncated):
             action, _ = model.predict(observation, deterministic=True)
             observation, _, terminated, truncated, info = env.step(int(action))
-        records.append(
-            EpisodeRecord.from_info(first_index + episode, info, truncated, learned=False, keep=GROUND_TRUTH_KEYS)
-        )
+        records.append(protocol_record(first_index + episode, info, truncated, learned=False))
         show_episode(progress, records[-1])
     return records
 
@@ -212,7 +240,8 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     features.save(out / "features.npz")
     prepared = time.perf_counter()
 
-    env = Monitor(VisualGoalWrapper(world, features, config.reward_kwargs))
+    shift = SIGMOID_CRITIC_REWARD if config.paper_configuration and config.algo == "selfreflect_ac" else {}
+    env = Monitor(VisualGoalWrapper(world, features, {**shift, **config.reward_kwargs}, config.observe_bumps))
     model = make_model(config, env, features, str(out / "tensorboard"))
     if verbose:
         print(f"[2/3] {config.training_episodes} training episodes, [3/3] cool-down", file=sys.stderr, flush=True)

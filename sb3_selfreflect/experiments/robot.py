@@ -20,8 +20,9 @@ from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
 from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
-from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
+from sb3_selfreflect.experiments.protocol import SELFREFLECT_PRESET
+from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
 # A small turn in place, for the goal views (~10° on an NXT base).
@@ -146,7 +147,9 @@ def main(argv: list[str]) -> None:
                 args.episodes,
                 args.out,
                 seed=args.seed,
-                **paper_hyperparameters(actor_learning_rate=actor_learning_rate(features)),
+                # The protocol's SelfReflectAC, on the paper's reward mix (VisualGoal's default).
+                **SELFREFLECT_PRESET,
+                exploration_episodes=args.episodes,
             )
         finally:
             env.close()

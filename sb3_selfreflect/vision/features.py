@@ -31,7 +31,9 @@ class DeepNRBFeatures:
 
     "cell" keeps one similarity per filter, grid cell c and goal view (the paper's d1 × d2 × f
     features per view); "filter" one per filter and goal view. DeepNRB(s) = max_j mean φ(s) over
-    filters (and cells): 1 at a goal view, in [0, 1].
+    filters (and cells): 1 at a goal view, in [0, 1]. With ``include_codes`` the feature vector
+    also holds the pooled maps h_f(s) themselves (d1 × d2 × f values in [0, 1]): what the scene
+    looks like, not only how much it looks like home.
 
     σ_f = k × (median of the same distances from the exploration images to the goal views), with
     k = ``sigma_scale``; by default k is calibrated so that each goal view, compared with the
@@ -48,6 +50,7 @@ class DeepNRBFeatures:
     :param sigma: fixed σ for every filter, or ``None`` to take it from the data
     :param sigma_scale: factor k on the data's median distance, or ``None`` to calibrate it
     :param calibration_nrb: the goal views' leave-one-out DeepNRB that calibrates k
+    :param include_codes: append h(s) to the similarities in the feature vector
     :param epochs: autoencoder training steps
     :param seed: seed of the patch sampling and the autoencoder
 
@@ -66,6 +69,7 @@ class DeepNRBFeatures:
         sigma: float | None = None,
         sigma_scale: float | None = None,
         calibration_nrb: float = 0.97,
+        include_codes: bool = False,
         epochs: int = 1500,
         seed: int = 0,
     ) -> None:
@@ -94,6 +98,7 @@ class DeepNRBFeatures:
             sigma=sigma,
             sigma_scale=sigma_scale,
             calibration_nrb=calibration_nrb,
+            include_codes=bool(include_codes),
             epochs=epochs,
             seed=seed,
         )
@@ -205,18 +210,24 @@ class DeepNRBFeatures:
 
     def similarities(self, images: np.ndarray) -> np.ndarray:
         """:return: φ, (N, J, F) or (N, J, F, cells)"""
-        distances = self._distances(self.codes(images))
+        return self._similarities(self.codes(images))
+
+    def _similarities(self, codes: np.ndarray) -> np.ndarray:
         sigma = self.sigma[:, None] if self.config["granularity"] == "cell" else self.sigma
-        return np.exp(-(distances**2) / (2.0 * sigma**2))
+        return np.exp(-(self._distances(codes) ** 2) / (2.0 * sigma**2))
 
     def features_and_nrb(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
         :param images: (N, H, W, 3) or (H, W, 3) uint8
         :return: the feature vectors F, (N, n_features) float32 in [0, 1], and DeepNRB, (N,)
         """
-        phi = self.similarities(images)
+        codes = self.codes(images)
+        phi = self._similarities(codes)
         nrb = phi.reshape(len(phi), phi.shape[1], -1).mean(axis=2).max(axis=1)
-        return phi.reshape(len(phi), -1).astype(np.float32), nrb
+        parts = [phi.reshape(len(phi), -1)]
+        if self.config["include_codes"]:
+            parts.append(codes.reshape(len(codes), -1))
+        return np.concatenate(parts, axis=1).astype(np.float32), nrb
 
     def features(self, images: np.ndarray) -> np.ndarray:
         """:return: F, (N, n_features) float32"""
@@ -230,8 +241,10 @@ class DeepNRBFeatures:
     def n_features(self) -> int:
         """Length of the feature vector."""
         self._require_fitted()
-        cells = self.config["pool"][0] * self.config["pool"][1] if self.config["granularity"] == "cell" else 1
-        return len(self.goal_codes) * self.config["n_filters"] * cells
+        pooled = self.config["pool"][0] * self.config["pool"][1]
+        cells = pooled if self.config["granularity"] == "cell" else 1
+        codes = self.config["n_filters"] * pooled if self.config["include_codes"] else 0
+        return len(self.goal_codes) * self.config["n_filters"] * cells + codes
 
     # --- persistence --------------------------------------------------------------------------
 

@@ -30,7 +30,7 @@ class FeatureFit:
     """
 
     n_goal_views: int = 5
-    goal_view_spread: float = 60.0
+    goal_view_spread: float = 30.0
     goal_view_distances: tuple[float, ...] = (-0.1, 0.0, 0.15)
     exploration_images: int = 400
     exploration_walk: int = 20

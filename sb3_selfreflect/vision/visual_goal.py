@@ -14,13 +14,16 @@ from gymnasium import spaces
 from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 
+# The paper's configuration (sigmoid critic) shifts every step's reward by (1 − γ) c with γ = 0.9
+# and c = 0.7, the value of never arriving: inside the critic's range.
+SIGMOID_CRITIC_REWARD: dict[str, float] = dict(step_reward=0.07)
+
 
 @dataclass(frozen=True)
 class VisualReward:
     """
-    The paper's reward mix (§II.F and its ref. [14]), computed from DeepNRB, scaled for a sigmoid
-    critic: every step earns ``step_reward`` = (1 − γ) c, so that with γ = 0.9 the value of never
-    arriving is c = 0.7, inside the critic's range (``docs/ALGORITHM.md``, "Scales"). From it:
+    The paper's reward mix (§II.F and its ref. [14]), computed from DeepNRB: every step costs time
+    (``step_reward`` < 0), and from there:
 
     - ``turn_cost`` for a turn (turning costs more than going straight);
     - ``reactive_cost`` for reactive behaviour: bumping into something (when the world reports
@@ -30,7 +33,9 @@ class VisualReward:
 
     :param goal_threshold: DeepNRB at which the agent is home (the paper: 0.97)
     :param approach_threshold: DeepNRB above which approaching is rewarded
-    :param step_reward: reward of every step
+    :param step_reward: reward of every step; a sigmoid critic, which cannot represent negative
+        returns, needs it shifted to (1 − γ) c > 0 (:data:`SIGMOID_CRITIC_REWARD`, ``docs/ALGORITHM.md``,
+        "Scales")
     :param turn_cost: subtracted for a turn
     :param reactive_cost: subtracted for a bump or a turn undoing the previous one
     :param approach_reward: added for an approaching step
@@ -39,7 +44,7 @@ class VisualReward:
 
     goal_threshold: float = 0.97
     approach_threshold: float = 0.75
-    step_reward: float = 0.07
+    step_reward: float = -0.01
     turn_cost: float = 0.04
     reactive_cost: float = 0.03
     approach_reward: float = 0.02
@@ -79,12 +84,19 @@ class VisualGoal:
 
     :param features: a fitted :class:`DeepNRBFeatures`
     :param reward: the reward rule
+    :param observe_bumps: append one more feature, 1 after a step that bumped into something (a
+        touch sensor): a blocked forward step leaves the image unchanged, and without it a greedy
+        policy that drives into a wall sees the same observation, and drives into it, for ever
     """
 
-    def __init__(self, features: DeepNRBFeatures, reward: VisualReward | None = None) -> None:
+    def __init__(
+        self, features: DeepNRBFeatures, reward: VisualReward | None = None, observe_bumps: bool = False
+    ) -> None:
         self.features = features
         self.reward = VisualReward() if reward is None else reward
-        self.observation_space = spaces.Box(0.0, 1.0, (features.n_features,), np.float32)
+        self.observe_bumps = observe_bumps
+        size = features.n_features + int(observe_bumps)
+        self.observation_space = spaces.Box(0.0, 1.0, (size,), np.float32)
         self._nrb = 0.0
         self._action: int | None = None
 
@@ -95,7 +107,13 @@ class VisualGoal:
         """
         observation, nrb = self.features.features_and_nrb(image)
         self._nrb, self._action = float(nrb[0]), None
-        return observation[0], {"deep_nrb": self._nrb, "visual_home": self._nrb >= self.reward.goal_threshold}
+        return self._observe(observation[0], False), {
+            "deep_nrb": self._nrb,
+            "visual_home": self._nrb >= self.reward.goal_threshold,
+        }
+
+    def _observe(self, features: np.ndarray, bumped: bool) -> np.ndarray:
+        return np.append(features, np.float32(bumped)) if self.observe_bumps else features
 
     def step(self, image: np.ndarray, action: int, bumped: bool) -> tuple[np.ndarray, float, bool, dict[str, Any]]:
         """
@@ -107,7 +125,7 @@ class VisualGoal:
         observation, nrb = self.features.features_and_nrb(image)
         reward, home = self.reward(float(nrb[0]), self._nrb, int(action), self._action, bumped)
         self._nrb, self._action = float(nrb[0]), int(action)
-        return observation[0], reward, home, {"deep_nrb": self._nrb, "visual_home": home}
+        return self._observe(observation[0], bumped), reward, home, {"deep_nrb": self._nrb, "visual_home": home}
 
 
 class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -124,12 +142,18 @@ class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param env: the camera world
     :param features: a fitted :class:`DeepNRBFeatures`, or the path of a saved one
     :param reward: the reward rule, or the keyword arguments of a :class:`VisualReward`
+    :param observe_bumps: append the bump feature (:class:`VisualGoal`) from the world's
+        ``info["collided"]``
     """
 
     def __init__(
-        self, env: gym.Env, features: DeepNRBFeatures | str, reward: VisualReward | dict[str, float] | None = None
+        self,
+        env: gym.Env,
+        features: DeepNRBFeatures | str,
+        reward: VisualReward | dict[str, float] | None = None,
+        observe_bumps: bool = False,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, features=features, reward=reward)
+        gym.utils.RecordConstructorArgs.__init__(self, features=features, reward=reward, observe_bumps=observe_bumps)
         super().__init__(env)
         space = env.observation_space
         if not (isinstance(space, spaces.Box) and space.dtype == np.uint8 and space.shape[-1:] == (3,)):
@@ -141,7 +165,8 @@ class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(
                 f"the feature model was fitted on {model.image_shape} images, the world gives {space.shape}"
             )
-        self.goal = VisualGoal(model, VisualReward(**reward) if isinstance(reward, dict) else reward)
+        rule = VisualReward(**reward) if isinstance(reward, dict) else reward
+        self.goal = VisualGoal(model, rule, observe_bumps)
         self.observation_space = self.goal.observation_space
         self.last_image: np.ndarray | None = None
 
