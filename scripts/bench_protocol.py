@@ -103,7 +103,7 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 spl_ci=spl_iqm[1:],
                 steps_over_oracle_median=float(np.median(ratios)) if ratios else None,
                 train_success_median=float(np.median([r["train_success"] for r in mine])),
-                orientation_median=float(np.median([r.get("orientation", np.nan) for r in mine])),
+                orientation_median=float(np.median([r["orientation"] for r in mine])),
                 stage_means=np.mean([r["stages"] for r in mine], axis=0).round(1).tolist(),
                 seconds_median=float(np.median([r["seconds"] for r in mine])),
             )

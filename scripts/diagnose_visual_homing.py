@@ -63,37 +63,32 @@ def start_views(world: VisualHomingEnv, n: int) -> tuple[float, np.ndarray]:
     return seen / n, first
 
 
-def sample_views(world: VisualHomingEnv, rng: np.random.Generator, n: int, near: bool) -> tuple[np.ndarray, np.ndarray]:
-    """:return: ``n`` camera images near home (or > 0.5 m away) and their poses"""
+def sample_views(world: VisualHomingEnv, rng: np.random.Generator, n: int, kind: str) -> tuple[np.ndarray, np.ndarray]:
+    """
+    :param kind: ``"home"`` (within 0.2 m of home, ±30° of its heading), ``"far"`` (anywhere > 0.5 m
+        away) or ``"near miss"`` (0.45-0.9 m away, facing the poster within 20°)
+    :return: ``n`` camera images from free poses of that kind, and the poses
+    """
     hx, hy, hh = world.spec_arena.home
     half = world.spec_arena.size / 2 - world.robot.spec.radius
+    poster = (hx, world.spec_arena.size / 2)
     views, poses = [], []
     while len(views) < n:
-        if near:
-            r, a = rng.uniform(0, 0.2), rng.uniform(0, 2 * np.pi)
-            pose = (hx + r * np.cos(a), hy + r * np.sin(a), hh + np.deg2rad(rng.uniform(-30, 30)))
-        else:
+        if kind == "far":
             pose = (*rng.uniform(-half, half, 2), rng.uniform(-np.pi, np.pi))
             if np.hypot(pose[0] - hx, pose[1] - hy) < 0.5:
                 continue
+        else:
+            r, a = rng.uniform(*((0, 0.2) if kind == "home" else (0.45, 0.9))), rng.uniform(0, 2 * np.pi)
+            x, y = hx + r * np.cos(a), hy + r * np.sin(a)
+            if kind == "home":
+                pose = (x, y, hh + np.deg2rad(rng.uniform(-30, 30)))
+            else:
+                pose = (x, y, np.arctan2(poster[1] - y, poster[0] - x) + np.deg2rad(rng.uniform(-20, 20)))
         if not world.robot.place(*pose):
             views.append(world.camera())
             poses.append(pose)
     return np.stack(views), np.array(poses)
-
-
-def near_misses(world: VisualHomingEnv, rng: np.random.Generator, n: int) -> np.ndarray:
-    """:return: ``n`` camera images 0.45-0.9 m from home, facing the poster within 20°"""
-    hx, hy, _ = world.spec_arena.home
-    poster = (hx, world.spec_arena.size / 2)
-    views = []
-    while len(views) < n:
-        r, a = rng.uniform(0.45, 0.9), rng.uniform(0, 2 * np.pi)
-        x, y = hx + r * np.cos(a), hy + r * np.sin(a)
-        heading = np.arctan2(poster[1] - y, poster[0] - x) + np.deg2rad(rng.uniform(-20, 20))
-        if not world.robot.place(x, y, heading):
-            views.append(world.camera())
-    return np.stack(views)
 
 
 def ridge_probe(train: np.ndarray, targets: np.ndarray, test: np.ndarray, l2: float = 1.0) -> np.ndarray:
@@ -200,10 +195,10 @@ def main() -> None:
     fit = FeatureFit()
     rng = np.random.default_rng(0)
     images, _ = explore(world, fit.exploration_images, rng, fit.exploration_walk)
-    home, _ = sample_views(world, rng, 100, near=True)
-    far, _ = sample_views(world, rng, 400, near=False)
-    misses = near_misses(world, rng, 300)
-    probe_views, probe_poses = sample_views(world, rng, 600, near=False)
+    home, _ = sample_views(world, rng, 100, "home")
+    far, _ = sample_views(world, rng, 400, "far")
+    misses, _ = sample_views(world, rng, 300, "near miss")
+    probe_views, probe_poses = sample_views(world, rng, 600, "far")
     barriers = [world.spec_arena.blocks[i].center[1] for i in world.spec_arena.barriers]
     barrier_y = min(barriers) if barriers else 0.0
     print("\n3-4. DeepNRB (home views within 0.2 m, ±30°, against views > 0.5 m away, and near misses) and")

@@ -58,6 +58,19 @@ GROUND_TRUTH_KEYS: tuple[str, ...] = (
 )
 
 
+def protocol_hyperparameters(training_episodes: int) -> dict[str, Any]:
+    """
+    The protocol's SelfReflectAC beside its constructor's defaults (and beneath the paper's
+    configuration when that is asked for): :data:`SELFREFLECT_PRESET`, and ε reaching its final
+    value by the last training episode (SB3's step schedule did not, on half the seeds: cool-down
+    success IQM 0.83 against 0.63 over 10 seeds in the open arena, docs/BENCHMARKS.md).
+
+    :param training_episodes: episodes of learning
+    :return: keyword arguments of :class:`SelfReflectAC`
+    """
+    return {**SELFREFLECT_PRESET, "exploration_episodes": training_episodes}
+
+
 def protocol_world(overrides: list[str] | None = None) -> dict[str, Any]:
     """
     The protocol's world with ``KEY=VALUE`` overrides from a command line, values read as YAML.
@@ -186,9 +199,7 @@ def make_model(
     """The algorithm of ``config`` on ``env``, its step sizes suited to ``features``."""
     common: dict[str, Any] = dict(seed=config.seed, tensorboard_log=tensorboard_log, verbose=0)
     if config.algo == "selfreflect_ac":
-        # ε reaches its final value by the last training episode (SB3's step schedule did not, on half
-        # the seeds): cool-down success IQM 0.83 against 0.63 over 10 seeds (docs/BENCHMARKS.md).
-        kwargs = {**SELFREFLECT_PRESET, "exploration_episodes": config.training_episodes}
+        kwargs = protocol_hyperparameters(config.training_episodes)
         if config.paper_configuration:
             kwargs = paper_hyperparameters(
                 **kwargs, actor_learning_rate=actor_learning_rate(features, config.actor_step)

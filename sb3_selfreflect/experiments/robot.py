@@ -20,7 +20,7 @@ from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
 from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
-from sb3_selfreflect.experiments.protocol import SELFREFLECT_PRESET
+from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.visual_goal import VisualGoal
@@ -148,8 +148,7 @@ def main(argv: list[str]) -> None:
                 args.out,
                 seed=args.seed,
                 # The protocol's SelfReflectAC, on the paper's reward mix (VisualGoal's default).
-                **SELFREFLECT_PRESET,
-                exploration_episodes=args.episodes,
+                **protocol_hyperparameters(args.episodes),
             )
         finally:
             env.close()
