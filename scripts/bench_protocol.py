@@ -42,10 +42,17 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=dict(reflect_after=9)),
     # The pooled maps h_f(s) beside the similarities in the feature vector.
     "SelfReflectAC, pooled codes": dict(fit=dict(feature_kwargs=dict(include_codes=True))),
+    # The first home test: 5 goal views over +-15 deg at 3 distances (15; the default 54).
+    "SelfReflectAC, 15 goal views": dict(fit=dict(n_goal_views=5, goal_view_distances=(-0.1, 0.0, 0.15))),
     # A touch sensor: a bump bit after the features.
     "SelfReflectAC, bump feature": dict(observe_bumps=True),
     # The paper's configuration (sigmoid units and critic, conjugate traces) on the shifted reward.
     "SelfReflectAC, paper configuration": dict(paper_configuration=True),
+    # The paper's layers: the actor reads the features directly (no hidden layers), the class
+    # scripts/imitate_oracle.py shows can get home.
+    "SelfReflectAC, linear actor": dict(algo_kwargs=dict(policy_kwargs=dict(net_arch=[]))),
+    # Learning aside, the policy class can get home (scripts/imitate_oracle.py): is 30 episodes the limit?
+    "SelfReflectAC, 150 training episodes": dict(training_episodes=150),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }

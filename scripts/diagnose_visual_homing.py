@@ -170,6 +170,14 @@ def main() -> None:
         default=[FeatureFit().goal_view_spread],
         help="degrees, each measured",
     )
+    parser.add_argument("--n-goal-views", type=int, default=FeatureFit.n_goal_views, help="goal views per distance")
+    parser.add_argument(
+        "--goal-view-distances",
+        type=float,
+        nargs="*",
+        default=list(FeatureFit.goal_view_distances),
+        help="metres behind home of each set of goal views",
+    )
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}")
     world_kwargs = protocol_world(args.world)
@@ -192,7 +200,7 @@ def main() -> None:
         picture(world, start_view, args.picture)
         print(f"   picture: {args.picture}")
 
-    fit = FeatureFit()
+    fit = FeatureFit(n_goal_views=args.n_goal_views, goal_view_distances=tuple(args.goal_view_distances))
     rng = np.random.default_rng(0)
     images, _ = explore(world, fit.exploration_images, rng, fit.exploration_walk)
     home, _ = sample_views(world, rng, 100, "home")

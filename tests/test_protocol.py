@@ -129,3 +129,27 @@ def test_an_episode_at_the_step_cap_is_a_failure_even_at_home() -> None:
     assert not protocol_record(0, info, truncated=True, learned=False).success
     assert protocol_record(0, {**info, "episode": {"l": 40, "r": 0.5}}, truncated=False, learned=False).success
     assert not protocol_record(0, {**info, "is_success": False}, truncated=False, learned=True).success
+
+
+def test_imitation_policy_minimises_the_regularised_cross_entropy() -> None:
+    """scripts/imitate_oracle.py's linear policy: at its fit, a numpy gradient of its loss is zero."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        from imitate_oracle import LinearPolicy
+    finally:
+        sys.path.remove(str(ROOT / "scripts"))
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(300, 5)) * [1.0, 2.0, 0.5, 1.0, 3.0] + 4.0
+    y = np.argmax(x[:, :3] - x[:, :3].mean(axis=0) + rng.normal(scale=0.5, size=(300, 3)), axis=1)
+    policy = LinearPolicy(l2=1e-2).fit(x, y)
+    z = (x - x.mean(axis=0)) / (x.std(axis=0) + 1e-6)
+    design = np.hstack([z, np.ones((len(z), 1))])
+    weights = policy.weights.numpy()
+    scores = design @ weights
+    probabilities = np.exp(scores - scores.max(axis=1, keepdims=True))
+    probabilities /= probabilities.sum(axis=1, keepdims=True)
+    gradient = design.T @ (probabilities - np.eye(3)[y]) / len(y)
+    gradient[:-1] += 2 * 1e-2 * weights[:-1]
+    assert np.abs(gradient).max() < 1e-5
+    assert (policy.act(x) == np.argmax(scores, axis=1)).all()
+    assert (policy.act(x) == y).mean() > 0.7  # chance: 1/3

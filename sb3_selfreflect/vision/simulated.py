@@ -29,9 +29,11 @@ class FeatureFit:
     :param feature_kwargs: keyword arguments of :class:`DeepNRBFeatures`
     """
 
-    n_goal_views: int = 5
+    # 9 headings x 6 distances: with 5 x 3, 2 % of the views facing the poster 0.45-0.9 m from home
+    # passed for home, and 101 of 300 training episodes stopped there (docs/BENCHMARKS.md).
+    n_goal_views: int = 9
     goal_view_spread: float = 30.0
-    goal_view_distances: tuple[float, ...] = (-0.1, 0.0, 0.15)
+    goal_view_distances: tuple[float, ...] = (-0.1, -0.05, 0.0, 0.05, 0.1, 0.15)
     exploration_images: int = 400
     exploration_walk: int = 20
     feature_kwargs: dict[str, Any] = field(default_factory=dict)
