@@ -30,7 +30,7 @@ import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
 from envs.visual_homing import VisualHomingEnv, shows_home_poster
-from sb3_selfreflect.experiments.protocol import protocol_world
+from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.simulated import FeatureFit, explore
 
@@ -170,14 +170,7 @@ def main() -> None:
         default=[FeatureFit().goal_view_spread],
         help="degrees, each measured",
     )
-    parser.add_argument("--n-goal-views", type=int, default=FeatureFit.n_goal_views, help="goal views per distance")
-    parser.add_argument(
-        "--goal-view-distances",
-        type=float,
-        nargs="*",
-        default=list(FeatureFit.goal_view_distances),
-        help="metres behind home of each set of goal views",
-    )
+    add_goal_view_arguments(parser)
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}")
     world_kwargs = protocol_world(args.world)
@@ -200,7 +193,7 @@ def main() -> None:
         picture(world, start_view, args.picture)
         print(f"   picture: {args.picture}")
 
-    fit = FeatureFit(n_goal_views=args.n_goal_views, goal_view_distances=tuple(args.goal_view_distances))
+    fit = FeatureFit(**goal_view_layout(args))
     rng = np.random.default_rng(0)
     images, _ = explore(world, fit.exploration_images, rng, fit.exploration_walk)
     home, _ = sample_views(world, rng, 100, "home")

@@ -26,9 +26,10 @@ import numpy as np
 import torch
 
 import envs  # noqa: F401  (registers the ids)
+from envs.actions import FORWARD
 from envs.oracle import shortest_actions
 from envs.visual_homing import VisualHomingEnv
-from sb3_selfreflect.experiments.protocol import protocol_world
+from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
@@ -102,36 +103,53 @@ def rollout(
 ) -> dict[str, Any]:
     """
     One episode from the start region; ``policy=None`` follows the oracle. Without the visual stop
-    the episode ends on arrival by ground truth (within the goal radius).
+    the episode ends on the oracle's arrival, and every state visited is labelled with the oracle's
+    action; with it, the episode ends when DeepNRB passes the goal threshold, and nothing is
+    labelled (the oracle's search is the costly part of a step).
 
     :param heading_tolerance: radians; the oracle's labels also turn to face home within it
 
     :return: the observations and oracle labels of the states visited, the steps, whether the
-        robot stopped at home (ground truth), whether it ended pressed into a wall, and whether it
-        stopped before the step cap
+        robot stopped at home (ground truth), whether it ended pressed into a wall, whether it
+        stopped before the step cap, and its path distance to home at the end (metres)
     """
     world = env.unwrapped
     assert isinstance(world, VisualHomingEnv)
     image, info = env.reset(seed=seed)
     observation, _ = goal.reset(image)
     observations, labels, bumps = [], [], 0
-    for step in range(1, max_steps + 1):
-        actions = oracle_actions(world, heading_tolerance)
-        if actions == [] and not visual_stop:
-            return dict(x=observations, y=labels, steps=step - 1, home=True, pressed=False, stopped=True)
-        label = actions[0] if actions else None
-        if label is not None:
-            observations.append(observation)
-            labels.append(label)
-        action = int(policy.act(observation)[0]) if policy is not None else label if label is not None else 0
+    steps, home, stopped = 0, False, False
+    while steps < max_steps:
+        label = None
+        if not visual_stop:
+            actions = oracle_actions(world, heading_tolerance)
+            if actions == []:
+                home = stopped = True
+                break
+            if actions:
+                label = actions[0]
+                observations.append(observation)
+                labels.append(label)
+        if policy is not None:
+            action = int(policy.act(observation)[0])
+        else:
+            action = FORWARD if label is None else label  # home out of the oracle's reach: drive on
         image, _, _, _, info = env.step(action)
+        steps += 1
         observation, _, visual_home, _ = goal.step(image, action, bool(info["collided"]))
         bumps = bumps + 1 if info["collided"] else 0
         if visual_stop and visual_home:
-            return dict(
-                x=observations, y=labels, steps=step, home=bool(info["is_success"]), pressed=False, stopped=True
-            )
-    return dict(x=observations, y=labels, steps=max_steps, home=False, pressed=bumps >= 10, stopped=False)
+            home, stopped = bool(info["is_success"]), True
+            break
+    return dict(
+        x=observations,
+        y=labels,
+        steps=steps,
+        home=home,
+        pressed=not stopped and bumps >= 10,
+        stopped=stopped,
+        distance=round(float(info["distance_to_home"]), 2),
+    )
 
 
 def main() -> None:
@@ -147,14 +165,7 @@ def main() -> None:
         "--oracle-heading", type=float, default=None, help="degrees: the oracle's labels also face home within this"
     )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides")
-    parser.add_argument("--n-goal-views", type=int, default=FeatureFit.n_goal_views, help="goal views per distance")
-    parser.add_argument(
-        "--goal-view-distances",
-        type=float,
-        nargs="*",
-        default=list(FeatureFit.goal_view_distances),
-        help="metres behind home of each set of goal views",
-    )
+    add_goal_view_arguments(parser)
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     world_kwargs = protocol_world(args.world)
@@ -162,11 +173,7 @@ def main() -> None:
     env.reset(seed=0)
     world = env.unwrapped
     assert isinstance(world, VisualHomingEnv)
-    fit = FeatureFit(
-        n_goal_views=args.n_goal_views,
-        goal_view_distances=tuple(args.goal_view_distances),
-        feature_kwargs={"include_codes": args.codes},
-    )
+    fit = FeatureFit(**goal_view_layout(args), feature_kwargs={"include_codes": args.codes})
     features = fit_features(world, fit, seed=0)
     goal = VisualGoal(features, observe_bumps=args.bumps)
     print(f"features: {goal.observation_space.shape[0]} (codes {args.codes}, bump {args.bumps})", flush=True)

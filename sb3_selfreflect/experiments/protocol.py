@@ -3,6 +3,7 @@ The paper's experiment (§III) in simulation: goal identification, one explorato
 deep features, 30 training episodes with self-reflection, 5 cool-down episodes without learning.
 """
 
+import argparse
 import json
 import sys
 import time
@@ -85,6 +86,23 @@ def protocol_world(overrides: list[str] | None = None) -> dict[str, Any]:
             raise ValueError(f"world override {item!r} is not KEY=VALUE (e.g. layout=block)")
         world[key] = yaml.safe_load(value)
     return world
+
+
+def add_goal_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--n-goal-views`` and ``--goal-view-distances``, :class:`FeatureFit`'s goal-view layout."""
+    parser.add_argument("--n-goal-views", type=int, default=FeatureFit.n_goal_views, help="goal views per distance")
+    parser.add_argument(
+        "--goal-view-distances",
+        type=float,
+        nargs="*",
+        default=list(FeatureFit.goal_view_distances),
+        help="metres behind home of each set of goal views",
+    )
+
+
+def goal_view_layout(args: argparse.Namespace) -> dict[str, Any]:
+    """:return: the :class:`FeatureFit` fields that :func:`add_goal_view_arguments` reads"""
+    return dict(n_goal_views=args.n_goal_views, goal_view_distances=tuple(args.goal_view_distances))
 
 
 @dataclass
