@@ -131,6 +131,19 @@ class DiffDriveRobot:
         self.client.performCollisionDetection()
         return any(cp[2] != self.body and cp[8] < 0 for cp in self.client.getContactPoints(bodyA=self.body))
 
+    def touching_ahead(self, margin: float = 0.01) -> bool:
+        """
+        What a front bumper feels.
+
+        :param margin: metres of travel the bumper gives before it closes
+        :return: whether driving ``margin`` metres straight ahead would touch a solid body
+        """
+        heading = self.pose[2]
+        self._set_body_pose(self.pose + margin * np.array([np.cos(heading), np.sin(heading), 0.0]))
+        touching = self.in_contact()
+        self._set_body_pose(self.pose)
+        return touching
+
     # --- motion -------------------------------------------------------------------------------
 
     def move(self, distance: float, turn: float) -> tuple[bool, float, float]:

@@ -6,6 +6,7 @@ one-at-a-time commands, bounded waits, and one exception for every way a link di
 import contextlib
 import socket
 import struct
+import time
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any, TypeVar
@@ -15,6 +16,7 @@ import nxt.error
 import nxt.locator
 import nxt.motor
 import nxt.sensor
+import nxt.sensor.generic
 from nxt.telegram import Opcode, Telegram
 
 T = TypeVar("T")
@@ -24,6 +26,14 @@ LINK_FAILURES = (OSError, struct.error, EOFError, nxt.error.ProtocolError, nxt.l
 
 class RobotLinkError(RuntimeError):
     """The link to the NXT brick failed (lost, stalled, or out of step)."""
+
+
+class SensorError(RuntimeError):
+    """A sensor on the brick gives no valid reading (unplugged, broken, or stuck)."""
+
+
+# A reading the brick marks invalid is tried again, as nxt-python does, for at most this long.
+VALID_READING_TRIES, VALID_READING_DELAY = 10, 0.01
 
 
 class NXTLink:
@@ -61,7 +71,8 @@ class NXTLink:
         self.ports = (nxt.motor.Port[left_port], nxt.motor.Port[right_port])
         self.touch_port = None if touch_port is None else nxt.sensor.Port[f"S{touch_port}"]
         self.brick: nxt.brick.Brick | None = None
-        self._touch_ready = False
+        # Sensors set up on this connection: input port -> its nxt-python sensor (None: a switch).
+        self._sensors: dict[nxt.sensor.Port, nxt.sensor.generic.Ultrasonic | None] = {}
         self.events: list[str] = []
 
     # --- connection -----------------------------------------------------------------------------
@@ -78,7 +89,7 @@ class NXTLink:
             raw.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             raw.settimeout(self.timeout)
         self.brick = brick
-        self._touch_ready = False
+        self._sensors = {}
         self.events.append("connected")
 
     def abort(self) -> None:
@@ -163,21 +174,62 @@ class NXTLink:
         return counts[0], counts[1]
 
     def touch_pressed(self) -> bool:
-        """:return: whether the touch sensor is pressed (False without one)"""
-        if self.touch_port is None:
-            return False
-        port = self.touch_port
+        """:return: whether the touch sensor of ``touch_port`` is pressed (False without one)"""
+        return False if self.touch_port is None else self.switch_pressed(self.touch_port.value + 1)
+
+    def switch_pressed(self, port: int) -> bool:
+        """
+        :param port: input port 1–4 of a touch sensor
+        :return: whether it is pressed
+        :raises SensorError: the brick marks its reading invalid for 0.1 s
+        """
+        sensor_port = nxt.sensor.Port[f"S{port}"]
 
         def read(brick: nxt.brick.Brick) -> bool:
-            if not self._touch_ready:
-                mode = Telegram(Opcode.DIRECT_SET_IN_MODE, reply_req=True)  # a reply: one at a time
-                for value in (port.value, nxt.sensor.Type.SWITCH.value, nxt.sensor.Mode.BOOL.value):
-                    mode.add_u8(value)
-                brick._cmd(mode)
-                self._touch_ready = True
-            return bool(brick.get_input_values(port)[7])
+            if sensor_port not in self._sensors:
+                self._set_input_mode(brick, sensor_port, nxt.sensor.Type.SWITCH, nxt.sensor.Mode.BOOL)
+                self._sensors[sensor_port] = None
+            for _ in range(VALID_READING_TRIES):
+                values = brick.get_input_values(sensor_port)
+                if values[1]:
+                    return bool(values[7])
+                time.sleep(VALID_READING_DELAY)
+            raise SensorError(f"the touch sensor on port {port} gives no valid reading: is it plugged in and whole?")
 
-        return self.call("reading the touch sensor", read)
+        return self.call(f"reading the touch sensor on port {port}", read)
+
+    def ultrasonic_cm(self, port: int) -> int:
+        """
+        :param port: input port 1–4 of a LEGO ultrasonic sensor
+        :return: the distance it measures, centimetres (255: nothing in range)
+        :raises SensorError: it does not answer on its I2C bus
+        """
+        sensor_port = nxt.sensor.Port[f"S{port}"]
+
+        def read(brick: nxt.brick.Brick) -> int:
+            try:
+                sensor = self._sensors.get(sensor_port)
+                if sensor is None:
+                    # Its mode telegram asks for no reply, but the 0.1 s it then waits keeps it from
+                    # sharing one read of nxt-server with the next request.
+                    sensor = nxt.sensor.generic.Ultrasonic(brick, sensor_port, check_compatible=False)
+                    self._sensors[sensor_port] = sensor
+                return int(sensor.get_distance())
+            except nxt.error.I2CError as error:
+                raise SensorError(
+                    f"the ultrasonic sensor on port {port} does not answer ({error}): is it plugged in and whole?"
+                ) from error
+
+        return self.call(f"reading the ultrasonic sensor on port {port}", read)
+
+    @staticmethod
+    def _set_input_mode(
+        brick: nxt.brick.Brick, port: nxt.sensor.Port, sensor_type: nxt.sensor.Type, mode: nxt.sensor.Mode
+    ) -> None:
+        telegram = Telegram(Opcode.DIRECT_SET_IN_MODE, reply_req=True)  # a reply: one at a time
+        for value in (port.value, sensor_type.value, mode.value):
+            telegram.add_u8(value)
+        brick._cmd(telegram)
 
     def battery_mv(self) -> int:
         """:return: battery voltage, millivolts"""

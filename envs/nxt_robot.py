@@ -14,10 +14,14 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from envs.frame_grabber import LatestFrameGrabber
-from envs.nxt_link import NXTLink, RobotLinkError
+from envs.nxt_link import NXTLink, RobotLinkError, SensorError
+from envs.reflex import DEFAULT_REFLEX, Reflex
 from envs.transition_log import TransitionLog
 
 RESET_WAITS: tuple[str, ...] = ("touch", "enter", "none")
+BUMP_SENSORS: tuple[str, ...] = ("touch", "ultrasonic")
+# Seconds between two sensor readings while a motion runs (each is one round trip to the brick).
+POLL_SECONDS = 0.01
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,60 @@ DEFAULT_ACTIONS: tuple[ActionSpec, ...] = (
     ActionSpec(-50, 50, 0.19),  # TURN_LEFT
     ActionSpec(50, -50, 0.19),  # TURN_RIGHT
 )
+
+
+@dataclass(frozen=True)
+class RobotReflex:
+    """
+    The robot's reactive behaviour on the brick: the sensor that feels a bump, and the wheel
+    motions that carry out a :class:`~envs.reflex.Reflex` (by tachometer, so that they do not
+    depend on the battery).
+
+    :param reflex: back-off and turn; the side rule must be ``"random"`` (a coin): the other rules
+        need sensors the NXT base here does not have (a split bumper, a sideways distance sensor)
+    :param sensor: ``"touch"`` (a front bumper) or ``"ultrasonic"`` (looking ahead)
+    :param port: its input port, 1–4 (port 1 is the person's touch sensor between episodes)
+    :param threshold_cm: with the ultrasonic sensor, a reading at or below this is a bump
+    :param power: motor power of the reflex's motions, 1–100
+    :param wheel_radius: metres (the NXT's 56 mm wheel)
+    :param track: metres between the wheels
+    """
+
+    reflex: Reflex = DEFAULT_REFLEX
+    sensor: str = "touch"
+    port: int = 2
+    threshold_cm: int = 8
+    power: int = 50
+    wheel_radius: float = 0.028
+    track: float = 0.12
+
+    def __post_init__(self) -> None:
+        if self.reflex.side != "random":
+            raise ValueError(
+                f"the NXT robot's reflex turns to a random side; side={self.reflex.side!r} "
+                "needs sensors it does not have"
+            )
+        if self.sensor not in BUMP_SENSORS:
+            raise ValueError(f"reflex sensor={self.sensor!r} is unknown; expected one of {BUMP_SENSORS}")
+        if self.port not in (1, 2, 3, 4):
+            raise ValueError(f"reflex sensor port={self.port!r} must be an input port 1-4")
+        if not 0 < self.threshold_cm < 255 or not 0 < self.power <= 100:
+            raise ValueError(
+                f"threshold_cm={self.threshold_cm!r} must lie in (0, 255) and power={self.power!r} in (0, 100]"
+            )
+
+    def backoff(self) -> ActionSpec:
+        """:return: the motion that backs the robot off (both wheels backwards)"""
+        degrees = round(np.rad2deg(self.reflex.backoff / self.wheel_radius))
+        return ActionSpec(-self.power, -self.power, degrees=degrees)
+
+    def turn(self, sign: int) -> ActionSpec:
+        """
+        :param sign: +1 left, −1 right
+        :return: the motion that turns the robot in place
+        """
+        degrees = round(np.rad2deg(np.deg2rad(self.reflex.turn) * self.track / 2 / self.wheel_radius))
+        return ActionSpec(-sign * self.power, sign * self.power, degrees=degrees)
 
 
 class Goal(Protocol):
@@ -93,6 +151,15 @@ class NXTRobotVecEnv(VecEnv):
     (never a stale one); ``info`` has ``frame_age`` (seconds), ``battery_mv``, ``tacho``,
     ``link_events``. Each step takes at least ``control_period`` seconds.
 
+    ## Reactive behaviour
+    With ``reflex`` (:class:`RobotReflex`), the bump sensor is read while every action runs; when
+    it feels something the motors brake at once (a motor left stalled against a barrier strips its
+    gears), the robot backs off and turns to a random side, and only then is the frame taken.
+    ``info["collided"]`` (the goal's reactive cost is charged to that action) and
+    ``info["reflex"]`` (+1 left, −1 right, 0: it did not fire) say what happened. A bump sensor
+    with no valid reading, or a bumper still pressed after backing off, is a
+    :class:`~envs.nxt_link.SensorError` (the motors stopped first).
+
     ## Rewards and episode end
     Without a goal the reward is 0 and episodes end at ``max_episode_steps``; with one (e.g. the
     visual goal), its reward, and the episode ends when it says home. Between episodes the robot
@@ -125,6 +192,7 @@ class NXTRobotVecEnv(VecEnv):
     :param frame_timeout: seconds to wait for a fresh frame
     :param image_shape: (H, W, 3) of the camera images
     :param log_dir: folder of the transition log, or None
+    :param reflex: the reactive behaviour after a bump, or None
     """
 
     def __init__(
@@ -142,12 +210,18 @@ class NXTRobotVecEnv(VecEnv):
         frame_timeout: float = 2.0,
         image_shape: tuple[int, int, int] = (120, 160, 3),
         log_dir: str | None = None,
+        reflex: RobotReflex | None = None,
     ) -> None:
         if reset_wait not in RESET_WAITS:
             raise ValueError(f"reset_wait={reset_wait!r} is unknown; expected one of {RESET_WAITS}")
         if not time_scale > 0 or not max_episode_steps >= 1:
             raise ValueError(f"time_scale={time_scale!r} must be > 0 and max_episode_steps={max_episode_steps!r} >= 1")
         self.link = NXTLink() if link is None else link
+        reset_port = None if self.link.touch_port is None else self.link.touch_port.value + 1
+        if reflex is not None and reflex.port == reset_port and reset_wait == "touch":
+            raise ValueError(f"the reflex sensor's port {reflex.port} is the reset touch sensor's; give it another")
+        self.reflex = reflex
+        self._reflex_rng = np.random.default_rng()
         self.goal, self.actions = goal, tuple(actions)
         self.control_period, self.time_scale, self.max_episode_steps = control_period, time_scale, max_episode_steps
         self.reset_wait, self.reset_timeout, self.frame_timeout = reset_wait, reset_timeout, frame_timeout
@@ -185,9 +259,12 @@ class NXTRobotVecEnv(VecEnv):
         action, self._action = self._action, None
         started = time.monotonic()
         info: dict[str, Any] = {}
+        bumped, reflex = False, 0
         try:
             with self.watchdog:
-                image, stamp = self._act(self.actions[action])
+                bumped = self._drive(self.actions[action], watch=self.reflex is not None)
+                reflex = self._react() if bumped else 0
+                image, stamp = self.grabber.frame(newer_than=time.monotonic(), timeout=self.frame_timeout)
                 info.update(battery_mv=self.link.battery_mv(), tacho=self.link.tacho())
         except RobotLinkError as error:
             image, stamp = self._recover(error, info)
@@ -196,9 +273,10 @@ class NXTRobotVecEnv(VecEnv):
             raise
         self.steps += 1
         self.last_image = image
-        info.update(frame_age=time.monotonic() - stamp, link_events=self._drain_events())
+        info.update(collided=bumped, reflex=reflex, frame_age=time.monotonic() - stamp)
+        info["link_events"] = self._drain_events()
         if self.goal is not None:
-            observation, reward, home, extra = self.goal.step(image, action, False)
+            observation, reward, home, extra = self.goal.step(image, action, bumped)
             info.update(extra)
         else:
             observation, reward, home = image, 0.0, False
@@ -252,27 +330,67 @@ class NXTRobotVecEnv(VecEnv):
 
     # --- the robot --------------------------------------------------------------------------------
 
-    def _act(self, spec: ActionSpec) -> tuple[np.ndarray, float]:
-        """Run the motors for one action, brake, and take the first frame after the stop."""
+    def _drive(self, spec: ActionSpec, watch: bool = False) -> bool:
+        """
+        Run the motors for one motion and brake.
+
+        :param spec: the motion
+        :param watch: read the reflex's bump sensor while it runs, and brake at once on a bump
+        :return: whether it bumped
+        """
         self.link.set_powers(spec.left, spec.right, spec.degrees)
-        if spec.degrees:
-            start = np.array(self.link.tacho())
-            deadline = time.monotonic() + 5.0 / self.time_scale
-            while np.abs(np.array(self.link.tacho()) - start).max() < spec.degrees and time.monotonic() < deadline:
-                time.sleep(0.01)
-        else:
-            time.sleep(spec.seconds / self.time_scale)
+        start = np.array(self.link.tacho()) if spec.degrees else None
+        deadline = time.monotonic() + (5.0 if spec.degrees else spec.seconds) / self.time_scale
+        bumped = False
+        while True:
+            if watch and self._bump_felt():
+                bumped = True
+                break
+            if start is not None and np.abs(np.array(self.link.tacho()) - start).max() >= spec.degrees:
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            time.sleep(min(remaining, POLL_SECONDS))
         self.link.set_powers(0, 0)
-        stopped = time.monotonic()
-        return self.grabber.frame(newer_than=stopped, timeout=self.frame_timeout)
+        return bumped
+
+    def _bump_felt(self) -> bool:
+        assert self.reflex is not None
+        if self.reflex.sensor == "touch":
+            return self.link.switch_pressed(self.reflex.port)
+        return self.link.ultrasonic_cm(self.reflex.port) <= self.reflex.threshold_cm
+
+    def _react(self) -> int:
+        """The reflex after a bump: back off, then turn to a random side. :return: +1 (left) or −1 (right)"""
+        assert self.reflex is not None
+        sign = 1 if self._reflex_rng.random() < 0.5 else -1
+        self._drive(self.reflex.backoff())
+        if self.reflex.sensor == "touch" and self._bump_felt():
+            raise SensorError(
+                f"the bumper on port {self.reflex.port} still reads pressed after backing off "
+                f"{self.reflex.reflex.backoff:g} m: it is stuck or broken"
+            )
+        self._drive(self.reflex.turn(sign))
+        self.link.events.append(f"reflex: backed off and turned {'left' if sign > 0 else 'right'}")
+        return sign
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed the reflex's coin (the robot itself cannot be seeded). :return: the seeds, as SB3's VecEnv"""
+        seeds = super().seed(seed)
+        self._reflex_rng = np.random.default_rng(seeds[0])  # SB3 fills in a seed when given None
+        return seeds
 
     def act(self, action: int) -> np.ndarray:
-        """One action outside an episode (goal views, exploration): :return: the frame after it"""
-        return self.act_spec(self.actions[action])
+        """One action outside an episode (the exploratory run), reflex included: :return: the frame after it"""
+        if self._drive(self.actions[action], watch=self.reflex is not None):
+            self._react()
+        return self.frame()
 
     def act_spec(self, spec: ActionSpec) -> np.ndarray:
         """Any motion outside an episode: :return: the frame after it"""
-        return self._act(spec)[0]
+        self._drive(spec)
+        return self.frame()
 
     def frame(self) -> np.ndarray:
         """:return: a fresh camera frame"""
@@ -353,7 +471,8 @@ class NXTRobotVecEnv(VecEnv):
             return
         info = fields.pop("info", {})
         record = {"kind": kind, **fields}
-        for key in ("deep_nrb", "visual_home", "frame_age", "battery_mv", "tacho", "link_failure", "link_events"):
+        logged = ("deep_nrb", "visual_home", "collided", "reflex", "frame_age", "battery_mv", "tacho", "link_failure")
+        for key in (*logged, "link_events"):
             if key in info:
                 record[key] = info[key]
         if "reward" in record:

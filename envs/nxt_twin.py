@@ -19,11 +19,12 @@ import numpy as np
 
 from envs.mjpeg_server import MJPEGServer
 from envs.nxt_protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream, reply, wants_reply
+from envs.reflex import clearance
 from envs.visual_homing import VisualHomingEnv
 
 # NXT output ports A, B, C = 0, 1, 2; input ports 1-4 = 0-3.
 LEFT, RIGHT = 1, 2
-TOUCH, ULTRASONIC = 0, 3
+TOUCH, BUMPER = 0, 1
 MODE_MOTORON = 0x01
 RUN_STATE_RUNNING, RUN_STATE_IDLE = 0x20, 0x00
 SENSOR_SWITCH, SENSOR_LOWSPEED_9V = 0x01, 0x0B
@@ -55,8 +56,11 @@ class Motor:
 class TwinBrick:
     """
     The brick's side: executes telegrams against the simulated robot. Motors B and C drive the
-    left and right wheels; a touch sensor on port 1 and an ultrasonic sensor on port 4 read the
-    simulation. Every motor command is recorded in :attr:`commands` (what tests check).
+    left and right wheels; a touch sensor on port 1 (the person's "back at the start" button), a
+    front bumper (touch) on port 2 and an ultrasonic sensor on port 4 read the simulation. Every
+    motor command is recorded in :attr:`commands` (what tests check). Sensor faults for tests:
+    :attr:`broken_sensors` (input ports 1–4 that give no valid reading; an ultrasonic one never
+    answers on I2C) and :attr:`stuck_sensors` (touch sensors that read pressed whatever happens).
 
     :param world: the VisualHoming world (its robot is driven by wheel power)
     :param battery_mv: reported battery voltage
@@ -71,12 +75,15 @@ class TwinBrick:
         self.motors = [Motor() for _ in range(3)]
         self.sensor_modes = [(0, 0)] * 4
         self.touch_pressed = False
+        self.broken_sensors: set[int] = set()
+        self.stuck_sensors: set[int] = set()
         self.commands: list[dict[str, Any]] = []
         self.lock = threading.RLock()
         self._i2c_request: dict[int, tuple[int, int]] = {}
         self._reset_due: float | None = None
         self._release_due: float | None = None
         self._last_tacho = world.robot.tacho.copy()
+        self._solid_rects = world.spec_arena.solid_rects()
 
     # --- telegrams ------------------------------------------------------------------------------
 
@@ -130,10 +137,15 @@ class TwinBrick:
     def _get_in_vals(self, body: bytes) -> bytes:
         port = body[0]
         sensor_type, mode = self.sensor_modes[port]
-        pressed = port == TOUCH and self.touch_pressed
+        pressed = (
+            (port == TOUCH and self.touch_pressed)
+            or (port == BUMPER and self.world.robot.touching_ahead())
+            or port + 1 in self.stuck_sensors
+        )
         raw = 183 if pressed else 1023
+        valid = port + 1 not in self.broken_sensors
         return struct.pack(
-            "<B??BBHHhh", port, True, False, sensor_type, mode, raw, 1023 - raw, int(pressed), int(pressed)
+            "<B??BBHHhh", port, valid, False, sensor_type, mode, raw, 1023 - raw, int(pressed), int(pressed)
         )
 
     def _reset_position(self, body: bytes) -> bytes:
@@ -159,6 +171,8 @@ class TwinBrick:
 
     def _ls_get_status(self, body: bytes) -> bytes:
         # Answered at once: nxt-python polls LS_GET_STATUS back to back, 30 times at most.
+        if body[0] + 1 in self.broken_sensors:
+            return bytes((0,))  # no bytes ready, ever
         return bytes((self._i2c_request.get(body[0], (0, 0))[1],))
 
     def _ls_read(self, body: bytes) -> bytes:
@@ -210,12 +224,13 @@ class TwinBrick:
     # --- simulation -----------------------------------------------------------------------------
 
     def ultrasonic_distance(self) -> float:
-        """Metres to the first solid thing straight ahead (the sensor's 2.55 m range)."""
-        x, y, heading = self.world.robot.pose
-        start = [x + 0.1 * np.cos(heading), y + 0.1 * np.sin(heading), 0.08]
-        end = [start[0] + 2.55 * np.cos(heading), start[1] + 2.55 * np.sin(heading), 0.08]
-        hit = self.world.client.rayTest(start, end)[0]
-        return 2.55 * hit[2]
+        """
+        Metres from the front of the robot to the first solid block straight ahead (the sensor's
+        2.55 m range). Mounted low, it sees every block, the 6 cm barrier included.
+        """
+        robot = self.world.robot
+        ahead = clearance(self._solid_rects, robot.pose, 0.0) - robot.spec.radius
+        return float(np.clip(ahead, 0.0, 2.55))
 
     def advance(self, seconds: float) -> None:
         """Drive the simulated wheels for ``seconds`` of simulated time with the motors' powers."""

@@ -11,6 +11,7 @@ from envs.arena import ArenaSpec, build_arena, make_arena
 from envs.bullet import direct_client
 from envs.diff_drive import DiffDriveRobot, RobotSpec
 from envs.oracle import Motion, geodesic_field, shortest_actions
+from envs.reflex import DEFAULT_REFLEX, Reflex
 from envs.topdown import TopDownCanvas
 
 
@@ -50,10 +51,19 @@ class VisualHomingEnv(gym.Env):
     ``Box(0, 255, (image_height, image_width, 3), uint8)``: the camera image (TinyRenderer, no
     shadows), 160×120 by default.
 
+    ## Reactive behaviour
+    The robot's reflex (§II-F of the paper, :class:`envs.reflex.Reflex`): when an action runs it
+    into a wall or the barrier, it backs off ``reflex.backoff`` metres and turns ``reflex.turn``
+    degrees (to a side chosen by ``reflex.side``) within the same step, with the same loose
+    mechanics as the actions. Without it (``reflex=None``) a blocked forward step leaves the robot
+    pressed to the obstacle with an unchanged camera image. With it, a robot that meets a wall at a
+    slant bumps, turns, drives on and bumps again further along: the paper's "coastal" behaviour.
+
     ## Rewards
     ``step_reward`` every step, plus ``turn_reward`` for a turn, ``bump_reward`` when the robot
-    touches a wall or the barrier, ``progress_reward`` × (metres of path distance to home gained this
-    step), and ``goal_reward`` on arriving. Path distance goes around the barrier (it is the
+    touches a wall or the barrier (charged to the action that did it; the reflex's own motion costs
+    nothing), ``progress_reward`` × (metres of path distance to home gained this step, reflex
+    included), and ``goal_reward`` on arriving. Path distance goes around the barrier (it is the
     shortest free path for the robot's footprint). This is the world's own reward, for baselines
     that learn from pixels; the paper's visual reward is ``sb3_selfreflect``'s visual-goal wrapper.
 
@@ -73,7 +83,9 @@ class VisualHomingEnv(gym.Env):
     ``heading_error`` (signed angle from the heading to the bearing of home, radians),
     ``is_success`` (within ``goal_radius``), ``orientation_ok`` (the home poster is inside the
     camera's horizontal field of view), ``collided`` (touched something this step),
-    ``oracle_steps`` (fewest noise-free actions from this episode's start pose to home, for SPL),
+    ``reflex`` (0: it did not fire; +1 or −1: it fired this step and turned left or right),
+    ``oracle_steps`` (fewest noise-free actions from this episode's start pose to home, for SPL;
+    the oracle's path touches nothing, so it never sets the reflex off),
     ``tacho`` (wheel rotation in degrees, left and right, since reset).
 
     ## Arguments
@@ -103,6 +115,8 @@ class VisualHomingEnv(gym.Env):
     :param bump_reward: extra reward of a step that touches a wall
     :param progress_reward: reward per metre of path distance gained
     :param goal_reward: reward on arriving home
+    :param reflex: the reactive behaviour after a bump (a :class:`Reflex` or its keyword arguments);
+        ``None``: none
     :param terminate_on_success: end the episode on arriving home
     :param light_direction: direction of the light (TinyRenderer)
     :param light_ambient: ambient light coefficient
@@ -136,6 +150,7 @@ class VisualHomingEnv(gym.Env):
         bump_reward: float = -0.1,
         progress_reward: float = 0.2,
         goal_reward: float = 1.0,
+        reflex: Reflex | dict[str, Any] | None = DEFAULT_REFLEX,
         terminate_on_success: bool = True,
         light_direction: tuple[float, float, float] = (0.4, -0.3, 1.0),
         light_ambient: float = 0.6,
@@ -176,6 +191,7 @@ class VisualHomingEnv(gym.Env):
         self.goal_heading_tolerance = None if goal_heading_tolerance is None else np.deg2rad(goal_heading_tolerance)
         self.step_reward, self.turn_reward, self.bump_reward = step_reward, turn_reward, bump_reward
         self.progress_reward, self.goal_reward = progress_reward, goal_reward
+        self.reflex = Reflex.make(reflex)
         self.terminate_on_success = terminate_on_success
         self.lighting: dict[str, Any] = dict(
             light_direction=tuple(light_direction), light_ambient=light_ambient, light_diffuse=light_diffuse
@@ -188,6 +204,7 @@ class VisualHomingEnv(gym.Env):
         build_arena(self.client, self.spec_arena)
         self.robot = DiffDriveRobot(self.client, RobotSpec())
         self.geodesic = geodesic_field(self.spec_arena, self.robot.spec.radius)
+        self._solid_rects = self.spec_arena.solid_rects()
         half_fov = np.arctan(np.tan(np.deg2rad(self.robot.spec.camera_fov) / 2) * image_width / image_height)
         self.half_horizontal_fov = float(half_fov)
         self.oracle_actions: list[int] | None = None
@@ -197,7 +214,7 @@ class VisualHomingEnv(gym.Env):
 
     # --- ground truth ---------------------------------------------------------------------------
 
-    def _ground_truth(self, collided: bool) -> dict[str, Any]:
+    def _ground_truth(self, collided: bool, reflex: int = 0) -> dict[str, Any]:
         x, y, heading = self.robot.pose
         home = self.spec_arena.home
         bearing_home = np.arctan2(home[1] - y, home[0] - x)
@@ -210,6 +227,7 @@ class VisualHomingEnv(gym.Env):
             "is_success": self._at_home(self.robot.pose),
             "orientation_ok": bool(abs(_wrap(bearing_poster - heading)) <= self.half_horizontal_fov),
             "collided": collided,
+            "reflex": reflex,
             "oracle_steps": None if self.oracle_actions is None else len(self.oracle_actions),
             "tacho": tuple(float(t) for t in self.robot.tacho),
         }
@@ -282,15 +300,25 @@ class VisualHomingEnv(gym.Env):
             sign = 1.0 if action == TURN_LEFT else -1.0
             distance, turn = 0.0, sign * self.motion.turn_angle * (1.0 + self.turn_noise * rng.standard_normal())
         collided, _, _ = self.robot.move(distance, turn)
+        reflex = self._react() if collided and self.reflex is not None else 0
         previous, self._distance = self._distance, self.geodesic(self.robot.pose[:2])
         self._path.append((float(self.robot.pose[0]), float(self.robot.pose[1])))
-        info = self._ground_truth(collided)
+        info = self._ground_truth(collided, reflex)
         reward = self.step_reward + (self.turn_reward if action != FORWARD else 0.0)
         reward += (self.bump_reward if collided else 0.0) + self.progress_reward * (previous - self._distance)
         if info["is_success"]:
             reward += self.goal_reward
         terminated = info["is_success"] and self.terminate_on_success
         return self.camera(), float(reward), terminated, False, info
+
+    def _react(self) -> int:
+        """The reflex after a bump: back off, choose a side, turn. :return: +1 (left) or −1 (right)"""
+        assert self.reflex is not None
+        rng = self.np_random
+        self.robot.move(-self.reflex.backoff * (1.0 + self.distance_noise * rng.standard_normal()), 0.0)
+        sign = self.reflex.turn_sign(rng, self._solid_rects, self.robot.pose)
+        self.robot.move(0.0, sign * np.deg2rad(self.reflex.turn) * (1.0 + self.turn_noise * rng.standard_normal()))
+        return sign
 
     def render(self) -> np.ndarray | None:
         return self.top_down() if self.render_mode == "rgb_array" else None

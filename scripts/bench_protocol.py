@@ -31,9 +31,15 @@ from sb3_selfreflect.vision.simulated import FeatureFit
 
 VARIANTS: dict[str, dict[str, Any]] = {
     # The protocol's SelfReflectAC: the constructor's defaults (Watkins's Q(λ), accumulating traces)
-    # on the paper's reward mix, with reflect and rewind.
+    # on the paper's reward mix, with reflect and rewind, in the protocol's world (the robot's reflex
+    # on). A variant's "world" entry overrides the world's keywords.
     "SelfReflectAC (reflect + rewind)": {},
     "SelfReflectAC, no reflection": dict(reflection_kwargs=None),
+    # The world without the robot's reactive behaviour: a bump is only penalised.
+    "SelfReflectAC, no reflex": dict(world=dict(reflex=None)),
+    # The reflex's side rules beside the default coin.
+    "SelfReflectAC, reflex turns away": dict(world=dict(reflex=dict(side="away"))),
+    "SelfReflectAC, reflex turns to the freer side": dict(world=dict(reflex=dict(side="freer"))),
     "SelfReflectAC, reflect only": dict(reflection_kwargs=dict(allow_rewind=False)),
     "SelfReflectAC, rewind only": dict(reflection_kwargs=dict(allow_reflect=False)),
     # The defaults' traces accumulate; the paper's are conjugate.
@@ -62,7 +68,9 @@ def run_one(name: str, seed: int, records: str, world: dict[str, Any]) -> dict[s
     """Run one (variant, seed, world) in a worker with one torch thread; its records go to ``records``."""
     th.set_num_threads(1)
     settings = dict(VARIANTS[name])
-    config = ProtocolConfig(seed=seed, env_kwargs=world, fit=FeatureFit(**settings.pop("fit", {})), **settings)
+    world = {**world, **settings.pop("world", {})}
+    fit = FeatureFit(**settings.pop("fit", {}))
+    config = ProtocolConfig(seed=seed, env_kwargs=world, fit=fit, **settings)
     result = run_protocol(config, records, False)
     return dict(measures(name, seed, result), world=world)
 
@@ -98,6 +106,11 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
         success = np.array([r["cooldown_success"] for r in mine])
         spl = np.array([r["cooldown_spl"] for r in mine])
         ratios = [s / o for r in mine for s, o in zip(r["cooldown_steps"], r["cooldown_oracle"]) if s < 500]
+        # A cool-down episode ends home, at the step cap, or in a false stop (DeepNRB passed the goal
+        # threshold away from home): successes are the episodes that ended before the cap at home.
+        ended = sum(s < 500 for r in mine for s in r["cooldown_steps"])
+        homes = round(sum(r["cooldown_success"] * len(r["cooldown_steps"]) for r in mine))
+        episodes = sum(len(r["cooldown_steps"]) for r in mine)
         success_iqm, spl_iqm = statistics.iqm(success), statistics.iqm(spl)
         rows.append(
             dict(
@@ -112,6 +125,9 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 train_success_median=float(np.median([r["train_success"] for r in mine])),
                 orientation_median=float(np.median([r["orientation"] for r in mine])),
                 stage_means=np.mean([r["stages"] for r in mine], axis=0).round(1).tolist(),
+                cooldown_episodes=episodes,
+                at_cap=episodes - ended,
+                false_stops=ended - homes,
                 seconds_median=float(np.median([r["seconds"] for r in mine])),
             )
         )
@@ -145,15 +161,18 @@ def paired(runs: list[dict[str, Any]]) -> list[str]:
 def markdown(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| variant | seeds | cool-down success IQM [95 % CI] | median | SPL IQM [95 % CI] | steps / oracle "
-        "(successes, median) | training success (median) | home in view at the end (median) | stage means (steps) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "(successes, median) | at the cap | false stops | training success (median) | home in view at the end "
+        "(median) | stage means (steps) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = "–" if r["steps_over_oracle_median"] is None else f"{r['steps_over_oracle_median']:.2f}"
         lines.append(
             f"| {r['variant']} | {r['seeds']} | {r['success_iqm']:.2f} [{r['success_ci'][0]:.2f}, "
             f"{r['success_ci'][1]:.2f}] | {r['success_median']:.2f} | {r['spl_iqm']:.2f} [{r['spl_ci'][0]:.2f}, "
-            f"{r['spl_ci'][1]:.2f}] | {ratio} | {r['train_success_median']:.2f} | {r['orientation_median']:.2f} | "
+            f"{r['spl_ci'][1]:.2f}] | {ratio} | {r['at_cap']}/{r['cooldown_episodes']} | "
+            f"{r['false_stops']}/{r['cooldown_episodes']} | {r['train_success_median']:.2f} | "
+            f"{r['orientation_median']:.2f} | "
             f"{' / '.join(f'{m:.0f}' for m in r['stage_means'])} |"
         )
     return "\n".join(lines)

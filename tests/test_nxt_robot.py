@@ -21,9 +21,10 @@ from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
 import envs  # noqa: F401  (registers the ids)
 from envs.frame_grabber import CameraError
-from envs.nxt_link import NXTLink, RobotLinkError
-from envs.nxt_robot import NXTRobotVecEnv
+from envs.nxt_link import NXTLink, RobotLinkError, SensorError
+from envs.nxt_robot import NXTRobotVecEnv, RobotReflex
 from envs.nxt_twin import DigitalTwin
+from envs.reflex import Reflex
 from envs.transition_log import read_log
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
@@ -235,6 +236,119 @@ def test_garbage_replies_are_a_link_failure(twin, tmp_path) -> None:
     assert done[0] and "ProtocolError" in info[0]["link_failure"]
     assert motors_stopped(twin)
     env.close()
+
+
+def motions(twin: DigitalTwin, since: int = 0) -> list[tuple[int, int]]:
+    """The (left, right) wheel powers of each motor command pair the twin got since command ``since``."""
+    commands = twin.brick.commands[since:]
+    assert [c["port"] for c in commands] == [1, 2] * (len(commands) // 2), "each command sets both wheels"
+    return [(left["power"], right["power"]) for left, right in zip(commands[::2], commands[1::2])]
+
+
+def facing_the_north_wall(twin: DigitalTwin, gap: float) -> None:
+    """Put the twin's robot ``gap`` metres short of the north wall, facing it."""
+    with twin.brick.lock:
+        robot = twin.world.robot
+        y = twin.world.spec_arena.size / 2 - robot.spec.radius - gap
+        assert not robot.place(0.0, y, np.pi / 2)
+
+
+def test_the_reflex_backs_off_and_turns_before_the_next_action(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path, reflex=RobotReflex())
+    env.seed(0)
+    env.reset()
+    facing_the_north_wall(twin, 0.6)  # one free forward step first
+    since = len(twin.brick.commands)
+    _, _, _, info = env.step(np.array([0]))
+    assert not info[0]["collided"] and info[0]["reflex"] == 0
+    assert motions(twin, since) == [(60, 60), (0, 0)], "a free step: forward, brake"
+    facing_the_north_wall(twin, 0.1)
+    since = len(twin.brick.commands)
+    _, _, _, info = env.step(np.array([0]))
+    sign = info[0]["reflex"]
+    assert info[0]["collided"] and sign in (1, -1)
+    # Forward until the bumper closed, brake; back off, brake; turn, brake: all before the next action.
+    assert motions(twin, since) == [(60, 60), (0, 0), (-50, -50), (0, 0), (-50 * sign, 50 * sign), (0, 0)]
+    assert motors_stopped(twin) and any("reflex" in event for event in info[0]["link_events"])
+    _, y, heading = twin.world.robot.pose
+    wall_gap = twin.world.spec_arena.size / 2 - twin.world.robot.spec.radius - y
+    assert 0.04 < wall_gap < 0.08, "backed off about 5 cm from the wall"
+    turned = (heading - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
+    assert sign * turned == pytest.approx(np.pi / 2, abs=np.deg2rad(15)), "then turned about 90 degrees"
+    since = len(twin.brick.commands)
+    _, _, _, info = env.step(np.array([1]))  # the next action starts from there
+    assert motions(twin, since) == [(-50, 50), (0, 0)] and not info[0]["collided"]
+    env.close()
+    logged = transitions(tmp_path)
+    expected = [(0, False, 0), (0, True, sign), (1, False, 0)]
+    assert [(r["action"], r["collided"], r["reflex"]) for r in logged] == expected
+
+
+def test_the_reflex_is_charged_to_the_action_that_set_it_off(twin, tmp_path) -> None:
+    class Goal:
+        observation_space = gym.spaces.Box(0, 255, (120, 160, 3), np.uint8)
+        bumps: list[bool] = []
+
+        def reset(self, image):
+            return image, {}
+
+        def step(self, image, action, bumped):
+            self.bumps.append(bumped)
+            return image, -1.0 if bumped else 0.0, False, {}
+
+    goal = Goal()
+    env = robot(twin, tmp_path, goal=goal, reflex=RobotReflex())
+    env.reset()
+    facing_the_north_wall(twin, 0.05)
+    _, reward, _, info = env.step(np.array([0]))
+    assert goal.bumps == [True] and reward[0] == -1.0 and info[0]["collided"]
+    env.close()
+
+
+def test_an_ultrasonic_reflex_fires_at_its_threshold(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path, reflex=RobotReflex(sensor="ultrasonic", port=4, threshold_cm=10))
+    env.reset()
+    facing_the_north_wall(twin, 0.3)
+    fired = []
+    for _ in range(3):
+        _, _, _, info = env.step(np.array([0]))
+        fired.append(info[0]["collided"])
+        if fired[-1]:
+            break
+    assert fired[-1] and not any(fired[:-1]), fired
+    with twin.brick.lock:
+        assert twin.brick.ultrasonic_distance() > 0.1, "it backed off and turned away"
+    assert motors_stopped(twin)
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("reflex", "fault", "message"),
+    [
+        (RobotReflex(), "broken", "touch sensor on port 2 gives no valid reading"),
+        (RobotReflex(), "stuck", "bumper on port 2 still reads pressed after backing off"),
+        (RobotReflex(sensor="ultrasonic", port=4), "broken", "ultrasonic sensor on port 4 does not answer"),
+    ],
+)
+def test_a_broken_bump_sensor_is_a_clear_error_and_stops_the_motors(twin, tmp_path, reflex, fault, message) -> None:
+    env = robot(twin, tmp_path, reflex=reflex)
+    env.reset()
+    getattr(twin.brick, f"{fault}_sensors").add(reflex.port)
+    with pytest.raises(SensorError, match=message):
+        env.step(np.array([0]))
+    assert motors_stopped(twin)
+    log = read_log(tmp_path / "log")
+    assert log[-1]["kind"] == "event" and "SensorError" in log[-1]["error"]
+    env.close()
+
+
+def test_a_reflex_it_cannot_carry_out_is_refused(twin) -> None:
+    with pytest.raises(ValueError, match="side='away' needs sensors"):
+        RobotReflex(reflex=Reflex(side="away"))
+    with pytest.raises(ValueError, match="sensor='sonar'"):
+        RobotReflex(sensor="sonar")
+    with pytest.raises(ValueError, match="port 1 is the reset touch sensor"):
+        NXTRobotVecEnv(twin.camera_url, link_to(twin), reflex=RobotReflex(port=1))
 
 
 def test_frozen_camera_is_a_clear_error_and_stops_the_motors(twin, tmp_path) -> None:

@@ -243,3 +243,87 @@ def test_a_cool_down_episode_with_kept_traces_can_be_reflected_on_not_rewound() 
     model = model_on(episode_env(), learning_enabled=False, cooldown_learning_traces=True)
     model.learn(12, callback=SelfReflectionCallback(decision_fn=lambda e, past: "rewind" if e.index else "reflect"))
     assert [e.decision for e in model.episode_history] == ["reflect", None]
+
+
+class Recorded(gym.Wrapper):
+    """Keeps the actions taken, and says ``collided`` on the steps listed in ``bumps``."""
+
+    def __init__(self, env: gym.Env, bumps: tuple[int, ...] = ()) -> None:
+        super().__init__(env)
+        self.actions: list[int] = []
+        self.bumps = bumps
+
+    def step(self, action):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        info = {**info, "collided": len(self.actions) in self.bumps}
+        self.actions.append(int(action))
+        return observation, reward, terminated, truncated, info
+
+
+def replayed(w: np.ndarray, b: np.ndarray, env: Recorded, steps: list[int], sweeps: int, gamma: float) -> tuple:
+    """Numpy reference: backward sweeps of one-step Q-learning with the l2-bounded step (α = 1, κ = 2)."""
+    w, b = w.copy(), b.copy()
+    features, rewards = env.unwrapped.features.astype(np.float64), env.unwrapped.rewards
+    for _ in range(sweeps):
+        for t in reversed(steps):
+            a = env.actions[t]
+            terminal = t == len(rewards) - 1
+            target = rewards[t] + (0.0 if terminal else gamma * (w @ features[t + 1] + b).max())
+            delta = target - (w[a] @ features[t] + b[a])
+            step = 1.0 / max(1.0, 1.0 * 2.0 * (features[t] @ features[t] + 1.0))
+            w[a] += step * delta * features[t]
+            b[a] += step * delta
+    return w, b
+
+
+def linear_model(env: gym.Env) -> SelfReflectAC:
+    kwargs = dict(policy_kwargs=dict(net_arch=[], normalize_features=False), scale_rewards=False)
+    return model_on(env, paper=False, **kwargs)
+
+
+def actor_layer(model: SelfReflectAC) -> tuple[np.ndarray, np.ndarray]:
+    layer = model.policy.actor_net[0]
+    return layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy()
+
+
+@pytest.mark.parametrize("sweeps", [1, 3])
+def test_reflect_by_replay_sweeps_the_stored_chain_backwards(sweeps: int) -> None:
+    env = Recorded(episode_env())
+    model = linear_model(env)
+    model.record_chain = True
+    model.learn(6)
+    w, b = actor_layer(model)
+    model.reflect(replay_sweeps=sweeps)
+    expected = replayed(w, b, env, list(range(6)), sweeps, model.gamma)
+    for got, want in zip(actor_layer(model), expected):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    assert np.abs(expected[0] - w).max() > 1e-3, "the replay changed the actor"
+    assert model.n_reflected == 1 and model.episode_history[-1].decision == "reflect"
+    assert model.actor_learning_trace.abs().sum() == 0
+
+
+def test_a_rewind_can_keep_what_the_bumps_taught() -> None:
+    env = Recorded(episode_env(), bumps=(1, 4))
+    model = linear_model(env)
+    model.record_chain = True
+    start = actor_layer(model)
+    model.learn(6)
+    model.rewind(keep_bumps=True)
+    expected = replayed(*start, env, [1, 4], 1, model.gamma)
+    for got, want in zip(actor_layer(model), expected):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    assert model.n_rewound == 1
+
+
+def test_replay_needs_the_chain_and_the_callback_keeps_it() -> None:
+    model = linear_model(Recorded(episode_env()))
+    model.learn(6)
+    with pytest.raises(RuntimeError, match="transitions were not kept"):
+        model.reflect(replay_sweeps=2)
+    model.reflect()  # the learning-trace form still works
+    replaying = linear_model(Recorded(episode_env()))
+    replaying.learn(6, callback=SelfReflectionCallback(decision_fn=lambda episode, past: "reflect", replay_sweeps=2))
+    assert replaying.record_chain and replaying.n_reflected == 1
+    assert not np.allclose(parameters(replaying), parameters(model)), "replay is not the learning-trace form"
+    with pytest.raises(ValueError, match="replay_sweeps=-1"):
+        SelfReflectionCallback(replay_sweeps=-1)

@@ -138,7 +138,7 @@ def test_deep_nrb_is_lower_far_from_home_and_rises_along_the_oracle_path(world, 
         frames.append(world.step(action)[0])
     nrb = model.deep_nrb(np.stack(frames))
     assert nrb[0] < 0.87  # calibrated σ: the goal views score 0.97 against each other
-    assert nrb[-4:].mean() > nrb[:4].mean() + 0.08
+    assert nrb[-4:].mean() > nrb[:4].mean() + 0.06  # 0.07-0.10 over exploration seeds, with or without the reflex
     assert np.corrcoef(np.arange(len(nrb)), nrb)[0, 1] > 0.5
     home = env.spec_arena.home
     env.robot.place(*home)
@@ -228,17 +228,17 @@ def test_wrapper_spaces_checkers_and_ground_truth(world, model) -> None:
 
 
 def test_wrapper_can_observe_bumps(world, model) -> None:
-    env = VisualGoalWrapper(world, model, observe_bumps=True)
+    env = VisualGoalWrapper(world, model, reward=dict(approach_reward=0.0), observe_bumps=True)
     assert env.observation_space.shape == (541,)
     observation, _ = env.reset(options={"pose": (0.0, 0.9, np.pi / 2)})  # facing the north wall
     assert observation[-1] == 0.0
     np.testing.assert_array_equal(observation[:-1], model.features(world.unwrapped.camera())[0])
-    bumps = []
-    for _ in range(3):
-        observation, _, _, _, info = env.step(FORWARD)
-        bumps.append(info["collided"])
-        assert observation[-1] == float(info["collided"])
-    assert bumps[-1], "it reached the wall"
+    before = observation
+    observation, reward, _, _, info = env.step(FORWARD)
+    assert info["collided"] and info["reflex"] and observation[-1] == 1.0, "it reached the wall"
+    rule = env.goal.reward
+    assert reward == pytest.approx(rule.step_reward - rule.reactive_cost), "the bump is charged to forward"
+    assert np.abs(observation[:-1] - before[:-1]).max() > 0.05, "the reflex turned it: the view changed"
     observation, _, _, _, info = env.step(TURN_LEFT)
     assert not info["collided"] and observation[-1] == 0.0
 

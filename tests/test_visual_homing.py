@@ -10,6 +10,7 @@ import envs  # noqa: F401  (registers the ids)
 from envs.arena import make_arena
 from envs.diff_drive import DiffDriveRobot
 from envs.oracle import circle_hits_rects, geodesic_field, interior_rects
+from envs.reflex import Reflex, clearance, obstacle_bearing
 from envs.visual_homing import VisualHomingEnv, shows_home_poster
 
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
@@ -55,7 +56,9 @@ def test_same_seed_same_actions_bit_identical() -> None:
             frames.append(obs)
             poses.append((*info["pose"], reward))
         runs.append((np.stack(frames), poses))
+        reflexes = world.unwrapped.reflex is not None
         world.close()
+    assert reflexes, "the registered defaults have the reflex"
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[0][1] == runs[1][1]
     other = gym.make("VisualHoming-v0")
@@ -116,7 +119,7 @@ def test_barrier_forces_a_detour() -> None:
 
 @pytest.mark.parametrize("forward_step", [0.25, 1.0, 3.0])
 def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> None:
-    world = gym.make("VisualHoming-v0", forward_step=forward_step, **NOISE_FREE)
+    world = gym.make("VisualHoming-v0", forward_step=forward_step, reflex=None, **NOISE_FREE)
     half = world.unwrapped.spec_arena.size / 2
     reach = world.unwrapped.robot.spec.radius  # the footprint collides as its bounding circle
     world.reset(options={"pose": (0.0, 0.6, np.pi / 2)})  # facing the north wall
@@ -141,7 +144,7 @@ def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> N
 def test_a_robot_pressed_against_a_wall_can_still_turn_away() -> None:
     # With a box footprint its front corners could not sweep round: 39 of 40 random walks behind a
     # low barrier ended wedged against it for good.
-    world = gym.make("VisualHoming-v0", turn_angle=90.0, **NOISE_FREE)
+    world = gym.make("VisualHoming-v0", turn_angle=90.0, reflex=None, **NOISE_FREE)
     world.reset(options={"pose": (0.0, 0.9, np.pi / 2)})
     for _ in range(3):
         _, _, _, _, info = world.step(0)
@@ -151,6 +154,85 @@ def test_a_robot_pressed_against_a_wall_can_still_turn_away() -> None:
         assert not info["collided"] and abs(info["pose"][2] - heading) < 1e-9
     _, _, _, _, info = world.step(0)
     assert not info["collided"] and info["pose"][0] > 0.2, "and drive off along the wall"
+
+
+def test_the_reflex_fires_on_a_blocked_move_and_only_then() -> None:
+    world = gym.make("VisualHoming-v0", progress_reward=0.0, reflex=dict(side="away"), **NOISE_FREE)
+    half, reach = world.unwrapped.spec_arena.size / 2, world.unwrapped.robot.spec.radius
+    _, info = world.reset(options={"pose": (0.0, 0.7, np.pi / 2 - 0.3)})  # the north wall ahead, on the left
+    y = info["pose"][1]
+    for action in (1, 2, 0):  # a turn never bumps; the first forward step is free
+        _, reward, _, _, info = world.step(action)
+        assert not info["collided"] and info["reflex"] == 0
+    assert info["pose"][1] == pytest.approx(y + 0.25 * np.cos(0.3))
+    _, reward, _, _, info = world.step(0)
+    assert info["collided"] and info["reflex"] == -1, "turned away from the wall on its left: right"
+    # Stopped within 1 cm of the wall, backed off 5 cm along the heading, then turned 90 degrees.
+    _, y, heading = info["pose"]
+    gap = half - (y + 0.05 * np.cos(0.3)) - reach
+    assert 0 < gap < 0.01 + 1e-9
+    assert heading == pytest.approx(np.pi / 2 - 0.3 - np.pi / 2)
+    assert reward == pytest.approx(-0.01 - 0.1), "the bump is charged to the forward step; the reflex's turn is free"
+    _, _, _, _, info = world.step(0)
+    assert not info["collided"] and info["reflex"] == 0, "it drives off, away from the wall"
+    world.close()
+
+
+def test_reflex_side_rules() -> None:
+    world = gym.make("VisualHoming-v0", **NOISE_FREE)
+    rects = world.unwrapped.spec_arena.solid_rects()
+    half = world.unwrapped.spec_arena.size / 2
+    # Facing north, the east wall close on the right.
+    corner = np.array([half - 0.25, 0.3, np.pi / 2])
+    assert clearance(rects, corner, -np.pi / 2) == pytest.approx(0.25)
+    assert clearance(rects, corner, np.pi / 2) > 1.5
+    assert obstacle_bearing(rects, corner) == pytest.approx(-np.pi / 2)
+    rng = np.random.default_rng(0)
+    assert Reflex(side="freer").turn_sign(rng, rects, corner) == 1
+    assert Reflex(side="away").turn_sign(rng, rects, corner) == 1
+    mirrored = corner * [-1, 1, 1]
+    assert Reflex(side="freer").turn_sign(rng, rects, mirrored) == -1
+    assert Reflex(side="away").turn_sign(rng, rects, mirrored) == -1
+    slanted = np.array([0.0, half - 0.2, np.pi / 2 + 0.3])  # the wall on its right
+    assert obstacle_bearing(rects, slanted) == pytest.approx(-0.3)
+    assert Reflex(side="away").turn_sign(rng, rects, slanted) == 1
+    coin = [Reflex().turn_sign(np.random.default_rng(seed), rects, corner) for seed in range(40)]
+    assert 10 < coin.count(1) < 30 and set(coin) == {1, -1}
+    world.close()
+
+
+def test_the_random_reflex_is_seeded_and_can_be_switched_off() -> None:
+    def bumps(seed: int, reflex) -> list[tuple]:
+        world = gym.make("VisualHoming-v0", reflex=reflex)
+        world.reset(seed=seed, options={"pose": (0.0, 0.9, np.pi / 2)})
+        world.unwrapped.np_random = np.random.default_rng(seed)
+        out = []
+        for _ in range(12):
+            _, _, _, _, info = world.step(0)
+            out.append((info["reflex"], *np.round(info["pose"], 9)))
+        world.close()
+        return out
+
+    first = bumps(1, Reflex())
+    assert first == bumps(1, Reflex()) and first != bumps(2, Reflex())
+    assert sum(bool(b[0]) for b in first) >= 2, "it bumps, turns away and bumps again"
+    pressed = bumps(1, None)
+    assert not any(b[0] for b in pressed) and len({b[1:3] for b in pressed[2:]}) == 1, "without it: pressed to the wall"
+
+
+@pytest.mark.parametrize(
+    ("reflex", "message"),
+    [
+        (dict(side="left"), "side='left'"),
+        (dict(turn=0.0), "turn=0.0"),
+        (dict(backoff=-0.1), "backoff=-0.1"),
+        (dict(distance=0.1), "unknown keys"),
+        ("on", "reflex='on'"),
+    ],
+)
+def test_bad_reflex_is_named(reflex, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        VisualHomingEnv(reflex=reflex)
 
 
 def test_reset_pose_inside_a_wall_is_an_error(env) -> None:

@@ -38,6 +38,7 @@ VisualHoming-v0:
     forward_step: 0.15
     goal_radius: 0.4
     goal_heading_tolerance: null
+    reflex: {backoff: 0.05, turn: 90.0, side: random}   # back off and turn away after a bump
     terminate_on_success: false
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:

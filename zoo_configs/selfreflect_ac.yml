@@ -23,6 +23,7 @@ VisualHoming-v0:
     forward_step: 0.15
     goal_radius: 0.4
     goal_heading_tolerance: null
+    reflex: {backoff: 0.05, turn: 90.0, side: random}   # back off and turn away after a bump
     terminate_on_success: false   # the agent decides it is home (DeepNRB >= 0.97)
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:

@@ -35,7 +35,8 @@ ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 # The world of the experiment (docs/PROTOCOL.md, docs/WORLDS.md): the robot starts behind a barrier
 # that blocks the straight line home, low enough (6 cm) for its 11 cm camera to see the home poster
 # over it, in a 1.8 m arena with 0.15 m steps (the oracle needs 10-14 actions; the paper's cool-down
-# took 13.4). Home = within 0.4 m, as the paper counts it; facing home is recorded apart.
+# took 13.4). Home = within 0.4 m, as the paper counts it; facing home is recorded apart. The robot
+# has the paper's reactive behaviour: after a bump it backs off 5 cm and turns 90 degrees.
 PROTOCOL_WORLD: dict[str, Any] = dict(
     layout="barrier",
     arena_size=1.8,
@@ -44,6 +45,7 @@ PROTOCOL_WORLD: dict[str, Any] = dict(
     forward_step=0.15,
     goal_radius=0.4,
     goal_heading_tolerance=None,
+    reflex=dict(backoff=0.05, turn=90.0, side="random"),
 )
 # Where the protocol's SelfReflectAC differs from its configuration: success is what the agent sees
 # (the visual goal ended the episode), not the simulator's ground truth.

@@ -18,7 +18,7 @@ from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
 from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
-from envs.nxt_robot import ActionSpec, NXTRobotVecEnv
+from envs.nxt_robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
 from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
@@ -98,6 +98,14 @@ def _parser() -> argparse.ArgumentParser:
         stage.add_argument("--name", default=None, help="brick name to pick")
         stage.add_argument("--time-scale", type=float, default=1.0, help="robot seconds per second (a fast twin: > 1)")
         stage.add_argument("--reset-wait", choices=("touch", "enter", "none"), default="touch")
+        stage.add_argument(
+            "--reflex",
+            choices=(*BUMP_SENSORS, "none"),
+            default="touch",
+            help="what sets off the reflex (back off 5 cm, turn 90 degrees): a front bumper or the ultrasonic",
+        )
+        stage.add_argument("--reflex-port", type=int, default=None, help="its port (default: touch 2, ultrasonic 4)")
+        stage.add_argument("--reflex-threshold-cm", type=int, default=8, help="ultrasonic: a bump at or below this")
         stage.add_argument("--seed", type=int, default=0)
     stages.choices["goal-views"].add_argument("--n", type=int, default=5, help="number of views")
     stages.choices["goal-views"].add_argument("--out", type=Path, required=True)
@@ -124,7 +132,13 @@ def _env(args: argparse.Namespace, **kwargs) -> NXTRobotVecEnv:
     }
     backends = args.backend or (["socket"] if "server_port" in find else ["usb", "bluetooth"])
     link = NXTLink(backends, find)
-    return NXTRobotVecEnv(args.camera_url, link, time_scale=args.time_scale, reset_wait=args.reset_wait, **kwargs)
+    reflex = None
+    if args.reflex != "none":
+        port = args.reflex_port or {"touch": 2, "ultrasonic": 4}[args.reflex]
+        reflex = RobotReflex(sensor=args.reflex, port=port, threshold_cm=args.reflex_threshold_cm)
+    return NXTRobotVecEnv(
+        args.camera_url, link, time_scale=args.time_scale, reset_wait=args.reset_wait, reflex=reflex, **kwargs
+    )
 
 
 def main(argv: list[str]) -> None:

@@ -103,6 +103,11 @@ class SelfReflectionCallback(BaseCallback):
         (default: :class:`PaperRule`)
     :param allow_reflect: carry out reflect decisions (``False``: the rewind-only ablation)
     :param allow_rewind: carry out rewind decisions (``False``: the reflect-only ablation)
+    :param replay_sweeps: how a good episode is learned again (:meth:`SelfReflectAC.reflect`):
+        ``0``, the paper's learning traces re-added once (eq. 17); ``N > 0``, N backward sweeps over
+        the episode's stored chain of transitions with targets recomputed (the paper's other form)
+    :param rewind_keeps_bumps: after a rewind, learn again the episode's steps that bumped into
+        something (:meth:`SelfReflectAC.rewind`)
     :param verbose: 1 prints each decision
     """
 
@@ -117,9 +122,13 @@ class SelfReflectionCallback(BaseCallback):
         decision_fn: DecisionFn | None = None,
         allow_reflect: bool = True,
         allow_rewind: bool = True,
+        replay_sweeps: int = 0,
+        rewind_keeps_bumps: bool = False,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        if replay_sweeps < 0:
+            raise ValueError(f"replay_sweeps={replay_sweeps!r} must be >= 0")
         self.decision_fn: DecisionFn = (
             PaperRule(
                 rewind_after=rewind_after,
@@ -132,6 +141,8 @@ class SelfReflectionCallback(BaseCallback):
         )
         self.allow_reflect = allow_reflect
         self.allow_rewind = allow_rewind
+        self.replay_sweeps = replay_sweeps
+        self.rewind_keeps_bumps = rewind_keeps_bumps
 
     def _init_callback(self) -> None:
         if not isinstance(self.model, SelfReflectAC):
@@ -139,6 +150,7 @@ class SelfReflectionCallback(BaseCallback):
                 "SelfReflectionCallback works with SelfReflectAC (it needs learning traces), "
                 f"got {type(self.model).__name__}"
             )
+        self.model.record_chain = bool(self.replay_sweeps or self.rewind_keeps_bumps)
 
     def _on_step(self) -> bool:
         if not self.locals["dones"][0] or not self.model.decision_pending:
@@ -149,9 +161,9 @@ class SelfReflectionCallback(BaseCallback):
         if decision not in ("reflect", "rewind", None):
             raise ValueError(f"the decision function returned {decision!r}; expected 'reflect', 'rewind' or None")
         if decision == "reflect" and self.allow_reflect:
-            self.model.reflect()
+            self.model.reflect(self.replay_sweeps)
         elif decision == "rewind" and self.allow_rewind and episode.learned:
-            self.model.rewind()
+            self.model.rewind(self.rewind_keeps_bumps)
         else:
             return True
         if self.verbose >= 1:

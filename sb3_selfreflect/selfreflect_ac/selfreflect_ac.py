@@ -4,7 +4,7 @@ import sys
 import time
 import warnings
 from collections.abc import Iterator, Sequence
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
 
 import numpy as np
 import torch as th
@@ -27,6 +27,24 @@ ActorUpdate = Literal["winner", "all"]
 ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
 OvershootBound = Literal["l2", "obgd", "proportional", "nlms"]
 OVERSHOOT_BOUNDS: tuple[str, ...] = ("l2", "obgd", "proportional", "nlms")
+
+
+class Transition(NamedTuple):
+    """
+    One step of an episode's chain, as it was learned online.
+
+    :param obs: s_t as the policy reads it
+    :param action: a_t
+    :param reward: the reward learned from (scaled, with ``scale_rewards``)
+    :param next_obs: s_{t+1}, or None when the episode terminated there
+    :param bumped: the world said the step collided (``info["collided"]``)
+    """
+
+    obs: th.Tensor
+    action: int
+    reward: float
+    next_obs: th.Tensor | None
+    bumped: bool
 
 
 def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
@@ -217,6 +235,10 @@ class SelfReflectAC(BaseAlgorithm):
         self._episode_length = 0
         self._episode_return = 0.0
         self._decision_pending = False
+        # The episode's chain of transitions, for the replay form of reflection: kept only when asked
+        # for (record_chain, set by SelfReflectionCallback), and only until the episode is decided.
+        self.record_chain = False
+        self._chain: list[Transition] = []
         # Plain floats, saved with the model's data: a load replaces this one before _setup_model runs.
         self.reward_scaler = RewardScaler(self.gamma)
         if _init_setup_model:
@@ -279,7 +301,7 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_critic_params", "_actor_params"]
+        return [*super()._excluded_save_params(), "_critic_params", "_actor_params", "_chain"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         trace_tensors = [
@@ -396,8 +418,13 @@ class SelfReflectAC(BaseAlgorithm):
 
         if tracing:
             next_obs = None if done and not truncated else (info["terminal_observation"] if done else new_obs)
-            td_error = self._td_error(reward, value, next_obs)
+            learned_reward = self.reward_scaler.scale(reward) if self.scale_rewards else reward
+            next_tensor = None if next_obs is None else self._obs_tensor(next_obs)
+            td_error = learned_reward + self.gamma * self._value(next_tensor) - value
             self._update(critic_gradient, actor_gradient, td_error, apply=learning)
+            if self.record_chain:
+                bumped = bool(info.get("collided", False))
+                self._chain.append(Transition(obs_tensor, action, learned_reward, next_tensor, bumped))
 
         self._episode_length += 1
         self._episode_return += reward
@@ -413,14 +440,12 @@ class SelfReflectAC(BaseAlgorithm):
             self.dump_logs()
         return continue_training
 
-    def _td_error(self, reward: float, value: float, next_obs: Any) -> float:
-        """δ = r + γ V(s') − V(s), with V(s') = 0 when the episode terminated (``next_obs`` None)."""
-        next_value = 0.0
-        if next_obs is not None:
-            with th.no_grad():
-                next_value = float(self.policy.predict_values(self._obs_tensor(next_obs)).item())
-        learned_reward = self.reward_scaler.scale(reward) if self.scale_rewards else reward
-        return learned_reward + self.gamma * next_value - value
+    def _value(self, obs_tensor: th.Tensor | None) -> float:
+        """V(s'), 0 when the episode terminated (``obs_tensor`` None)."""
+        if obs_tensor is None:
+            return 0.0
+        with th.no_grad():
+            return float(self.policy.predict_values(obs_tensor).item())
 
     def _exploration_now(self) -> float:
         """ε of this step: by episodes (``exploration_episodes``) or by the step schedule."""
@@ -442,6 +467,10 @@ class SelfReflectAC(BaseAlgorithm):
                 self.actor_trace.reset()
         else:
             action = int(self.policy.winners(q_values).item())
+        return (action, *self._value_and_gradients(q_values, action))
+
+    def _value_and_gradients(self, q_values: th.Tensor, action: int) -> tuple[float, th.Tensor, th.Tensor]:
+        """V(s) with the critic reading ``action``, and ∇V(s) for both parameter groups (one backward pass)."""
         taken = th.tensor([action], device=q_values.device)
         if self.actor_update == "winner" and self.policy.critic_head == "weighted":
             # Same forward values, but the gradient reaches θ through the winning unit only (the
@@ -451,7 +480,7 @@ class SelfReflectAC(BaseAlgorithm):
         value = self.policy.value_from_q(q_values, taken)[0]
         gradients = th.autograd.grad(value, self._critic_params + self._actor_params)
         n_critic = len(self._critic_params)
-        return action, float(value.item()), _flat(gradients[:n_critic]), _flat(gradients[n_critic:])
+        return float(value.item()), _flat(gradients[:n_critic]), _flat(gradients[n_critic:])
 
     def _update(self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float, apply: bool) -> None:
         """
@@ -544,6 +573,7 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace.reset()
         self.critic_learning_trace.zero_()
         self.actor_learning_trace.zero_()
+        self._chain = []
         self.reward_scaler.reset()
         self._episode_length = 0
         self._episode_return = 0.0
@@ -574,20 +604,44 @@ class SelfReflectAC(BaseAlgorithm):
         """
         return self._decision_pending
 
-    def reflect(self) -> None:
+    def reflect(self, replay_sweeps: int = 0) -> None:
         """
-        Learn the last episode again (eq. 17): w ← ρ w + L_w, θ ← ρ θ + L_θ. Clears its learning traces.
+        Learn the last episode again. With ``replay_sweeps=0`` by its learning traces (eq. 17):
+        w ← ρ w + L_w, θ ← ρ θ + L_θ. Otherwise by the paper's other form, "store the chain of
+        vector features and estimated target value functions pairs (Fy_t, VT_t)" and learn them
+        again: ``replay_sweeps`` backward sweeps over the episode's transitions (:attr:`record_chain`
+        must have been on), each a one-step TD update of the action taken towards
+        r + γ V(s') with V(s') recomputed from the current parameters, under the same bounded step.
+        Clears its learning traces.
         """
-        self._decide("reflect")
+        self._decide("reflect", replay_sweeps)
 
-    def rewind(self) -> None:
+    def rewind(self, keep_bumps: bool = False) -> None:
         """
         Forget the last episode (eq. 18): w ← (w − L_w)/ρ, θ ← (θ − L_θ)/ρ. With ρ = 1 the parameters
-        return to their values at the start of the episode. Clears its learning traces.
+        return to their values at the start of the episode. With ``keep_bumps``, then learn again its
+        transitions that bumped into something (one backward sweep, as :meth:`reflect` replays): a
+        failed episode still taught where the walls are. Clears its learning traces.
         """
-        self._decide("rewind")
+        self._decide("rewind", int(keep_bumps), bumps_only=True)
 
-    def _decide(self, decision: Literal["reflect", "rewind"]) -> None:
+    def _replay(self, sweeps: int, bumps_only: bool) -> None:
+        """``sweeps`` backward sweeps of one-step TD updates over the episode's chain (or its bumps)."""
+        steps = [t for t in self._chain if t.bumped] if bumps_only else self._chain
+        progress = self._current_progress_remaining
+        alphas = (self.lr_schedule(progress), self.actor_lr_schedule(progress))
+        kappas = (self.kappa, self.kappa if self.actor_kappa is None else self.actor_kappa)
+        groups = (self._critic_params, self._actor_params)
+        for _ in range(sweeps):
+            for step in reversed(steps):
+                value, *gradients = self._value_and_gradients(self.policy.q_values(step.obs), step.action)
+                td_error = step.reward + self.gamma * self._value(step.next_obs) - value
+                for params, gradient, alpha, kappa in zip(groups, gradients, alphas, kappas):
+                    if params:
+                        bounded = self._bounded(alpha, kappa, td_error, gradient, gradient)
+                        self._add_to(params, (bounded * td_error) * gradient)
+
+    def _decide(self, decision: Literal["reflect", "rewind"], replay_sweeps: int = 0, bumps_only: bool = False) -> None:
         if not self._decision_pending:
             raise RuntimeError(
                 f"cannot {decision}: no finished learning episode is waiting for a decision "
@@ -595,18 +649,23 @@ class SelfReflectAC(BaseAlgorithm):
             )
         if decision == "rewind" and not self.episode_history[-1].learned:
             raise RuntimeError("cannot rewind a cool-down episode: its updates were never applied")
+        if replay_sweeps and not self.record_chain:
+            raise RuntimeError(
+                f"cannot {decision} by replay: the episode's transitions were not kept "
+                "(set record_chain = True before it, as SelfReflectionCallback does)"
+            )
         with th.no_grad():
             for params, learning_trace in (
                 (self._critic_params, self.critic_learning_trace),
                 (self._actor_params, self.actor_learning_trace),
             ):
-                flat = _flat([p.data for p in params])
-                if decision == "reflect":
-                    new = self.rho * flat + learning_trace
-                else:
-                    new = (flat - learning_trace) / self.rho
-                self._set(params, new)
+                if decision == "rewind":
+                    self._set(params, (_flat([p.data for p in params]) - learning_trace) / self.rho)
+                elif not replay_sweeps:
+                    self._set(params, self.rho * _flat([p.data for p in params]) + learning_trace)
                 learning_trace.zero_()
+        self._replay(replay_sweeps, bumps_only)
+        self._chain = []
         if decision == "reflect":
             self.n_reflected += 1
         else:
