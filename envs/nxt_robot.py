@@ -57,10 +57,13 @@ class RobotReflex:
     motions that carry out a :class:`~envs.reflex.Reflex` (by tachometer, so that they do not
     depend on the battery).
 
-    :param reflex: back-off and turn; the side rule must be ``"random"`` (a coin): the other rules
-        need sensors the NXT base here does not have (a split bumper, a sideways distance sensor)
+    :param reflex: back-off, turn and side rule: ``"random"`` (a coin) or ``"freer"`` (after backing
+        off the robot turns left and reads the ultrasonic sensor, turns right to read it again, and
+        faces the side that read farther); ``"away"`` needs a split bumper the NXT base here does
+        not have
     :param sensor: ``"touch"`` (a front bumper) or ``"ultrasonic"`` (looking ahead)
     :param port: its input port, 1–4 (port 1 is the person's touch sensor between episodes)
+    :param look_port: the ultrasonic sensor's port, for ``"freer"``
     :param threshold_cm: with the ultrasonic sensor, a reading at or below this is a bump
     :param power: motor power of the reflex's motions, 1–100
     :param wheel_radius: metres (the NXT's 56 mm wheel)
@@ -70,21 +73,24 @@ class RobotReflex:
     reflex: Reflex = DEFAULT_REFLEX
     sensor: str = "touch"
     port: int = 2
+    look_port: int = 4
     threshold_cm: int = 8
     power: int = 50
     wheel_radius: float = 0.028
     track: float = 0.12
 
     def __post_init__(self) -> None:
-        if self.reflex.side != "random":
+        if self.reflex.side == "away":
             raise ValueError(
-                f"the NXT robot's reflex turns to a random side; side={self.reflex.side!r} "
-                "needs sensors it does not have"
+                "side='away' needs a split bumper; the NXT robot's reflex turns to a 'random' or 'freer' side"
             )
         if self.sensor not in BUMP_SENSORS:
             raise ValueError(f"reflex sensor={self.sensor!r} is unknown; expected one of {BUMP_SENSORS}")
-        if self.port not in (1, 2, 3, 4):
-            raise ValueError(f"reflex sensor port={self.port!r} must be an input port 1-4")
+        for name in ("port", "look_port"):
+            if getattr(self, name) not in (1, 2, 3, 4):
+                raise ValueError(f"reflex {name}={getattr(self, name)!r} must be an input port 1-4")
+        if self.reflex.side == "freer" and self.sensor == "touch" and self.look_port == self.port:
+            raise ValueError(f"look_port={self.look_port} is the bumper's port: the ultrasonic sensor needs its own")
         if not 0 < self.threshold_cm < 255 or not 0 < self.power <= 100:
             raise ValueError(
                 f"threshold_cm={self.threshold_cm!r} must lie in (0, 255) and power={self.power!r} in (0, 100]"
@@ -95,12 +101,14 @@ class RobotReflex:
         degrees = round(np.rad2deg(self.reflex.backoff / self.wheel_radius))
         return ActionSpec(-self.power, -self.power, degrees=degrees)
 
-    def turn(self, sign: int) -> ActionSpec:
+    def turn(self, sign: int, times: int = 1) -> ActionSpec:
         """
         :param sign: +1 left, −1 right
+        :param times: turn this many times the reflex's angle
         :return: the motion that turns the robot in place
         """
-        degrees = round(np.rad2deg(np.deg2rad(self.reflex.turn) * self.track / 2 / self.wheel_radius))
+        angle = np.deg2rad(self.reflex.turn) * times
+        degrees = round(np.rad2deg(angle * self.track / 2 / self.wheel_radius))
         return ActionSpec(-sign * self.power, sign * self.power, degrees=degrees)
 
 
@@ -154,7 +162,8 @@ class NXTRobotVecEnv(VecEnv):
     ## Reactive behaviour
     With ``reflex`` (:class:`RobotReflex`), the bump sensor is read while every action runs; when
     it feels something the motors brake at once (a motor left stalled against a barrier strips its
-    gears), the robot backs off and turns to a random side, and only then is the frame taken.
+    gears), the robot backs off and turns to a side (a coin, or the freer one by the ultrasonic
+    sensor), and only then is the frame taken.
     ``info["collided"]`` (the goal's reactive cost is charged to that action) and
     ``info["reflex"]`` (+1 left, −1 right, 0: it did not fire) say what happened. A bump sensor
     with no valid reading, or a bumper still pressed after backing off, is a
@@ -362,16 +371,25 @@ class NXTRobotVecEnv(VecEnv):
         return self.link.ultrasonic_cm(self.reflex.port) <= self.reflex.threshold_cm
 
     def _react(self) -> int:
-        """The reflex after a bump: back off, then turn to a random side. :return: +1 (left) or −1 (right)"""
+        """The reflex after a bump: back off, then turn to a side by its rule. :return: +1 (left) or −1 (right)"""
         assert self.reflex is not None
-        sign = 1 if self._reflex_rng.random() < 0.5 else -1
-        self._drive(self.reflex.backoff())
-        if self.reflex.sensor == "touch" and self._bump_felt():
+        reflex = self.reflex
+        self._drive(reflex.backoff())
+        if reflex.sensor == "touch" and self._bump_felt():
             raise SensorError(
-                f"the bumper on port {self.reflex.port} still reads pressed after backing off "
-                f"{self.reflex.reflex.backoff:g} m: it is stuck or broken"
+                f"the bumper on port {reflex.port} still reads pressed after backing off "
+                f"{reflex.reflex.backoff:g} m: it is stuck or broken"
             )
-        self._drive(self.reflex.turn(sign))
+        if reflex.reflex.side == "freer":
+            self._drive(reflex.turn(1))
+            left = self.link.ultrasonic_cm(reflex.look_port)
+            self._drive(reflex.turn(-1, times=2))
+            sign = 1 if left >= self.link.ultrasonic_cm(reflex.look_port) else -1
+            if sign > 0:
+                self._drive(reflex.turn(1, times=2))
+        else:
+            sign = 1 if self._reflex_rng.random() < 0.5 else -1
+            self._drive(reflex.turn(sign))
         self.link.events.append(f"reflex: backed off and turned {'left' if sign > 0 else 'right'}")
         return sign
 

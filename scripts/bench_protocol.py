@@ -59,6 +59,21 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, linear actor": dict(algo_kwargs=dict(policy_kwargs=dict(net_arch=[]))),
     # Learning aside, the policy class can get home (scripts/imitate_oracle.py): is 30 episodes the limit?
     "SelfReflectAC, 150 training episodes": dict(training_episodes=150),
+    # Reflection by replaying the good episode's chain of transitions (3 backward sweeps), the
+    # paper's other form, and with it a rewind that keeps what the bumps taught.
+    "SelfReflectAC, reflect by replay": dict(reflection_kwargs=dict(replay_sweeps=3)),
+    "SelfReflectAC, replay, rewind keeps bumps": dict(reflection_kwargs=dict(replay_sweeps=3, rewind_keeps_bumps=True)),
+    # Stage 1: less random exploration from the first episode (the paper's configuration's 0.3).
+    "SelfReflectAC, epsilon from 0.3": dict(algo_kwargs=dict(exploration_initial_eps=0.3)),
+    # A stricter home test than the paper's 0.97 (false stops pass it 0.4-0.6 m from home).
+    "SelfReflectAC, goal threshold 0.98": dict(reward_kwargs=dict(goal_threshold=0.98)),
+    # The two that shortened the stages, together, and their ablation.
+    "SelfReflectAC, replay, epsilon from 0.3": dict(
+        reflection_kwargs=dict(replay_sweeps=3), algo_kwargs=dict(exploration_initial_eps=0.3)
+    ),
+    "SelfReflectAC, no reflection, epsilon from 0.3": dict(
+        reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
+    ),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }

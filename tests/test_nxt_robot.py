@@ -305,6 +305,23 @@ def test_the_reflex_is_charged_to_the_action_that_set_it_off(twin, tmp_path) -> 
     env.close()
 
 
+def test_the_freer_side_reflex_looks_both_ways_with_the_ultrasonic(twin, tmp_path) -> None:
+    env = robot(twin, tmp_path, reflex=RobotReflex(Reflex(side="freer")))
+    env.reset()
+    with twin.brick.lock:  # facing the east wall, 0.6 m below the north wall: the south is freer
+        half, radius = twin.world.spec_arena.size / 2, twin.world.robot.spec.radius
+        assert not twin.world.robot.place(half - radius - 0.05, 0.6, 0.0)
+    since = len(twin.brick.commands)
+    _, _, _, info = env.step(np.array([0]))
+    assert info[0]["collided"] and info[0]["reflex"] == -1
+    # Back off; look left, then right (a turn twice the angle) and stay there: right is freer.
+    assert motions(twin, since) == [(60, 60), (0, 0), (-50, -50), (0, 0), (-50, 50), (0, 0), (50, -50), (0, 0)]
+    heading = (twin.world.robot.pose[2] + np.pi) % (2 * np.pi) - np.pi
+    assert heading == pytest.approx(-np.pi / 2, abs=np.deg2rad(20)), "facing south"
+    assert motors_stopped(twin)
+    env.close()
+
+
 def test_an_ultrasonic_reflex_fires_at_its_threshold(twin, tmp_path) -> None:
     env = robot(twin, tmp_path, reflex=RobotReflex(sensor="ultrasonic", port=4, threshold_cm=10))
     env.reset()
@@ -343,8 +360,10 @@ def test_a_broken_bump_sensor_is_a_clear_error_and_stops_the_motors(twin, tmp_pa
 
 
 def test_a_reflex_it_cannot_carry_out_is_refused(twin) -> None:
-    with pytest.raises(ValueError, match="side='away' needs sensors"):
+    with pytest.raises(ValueError, match="side='away' needs a split bumper"):
         RobotReflex(reflex=Reflex(side="away"))
+    with pytest.raises(ValueError, match="look_port=2 is the bumper's port"):
+        RobotReflex(reflex=Reflex(side="freer"), look_port=2)
     with pytest.raises(ValueError, match="sensor='sonar'"):
         RobotReflex(sensor="sonar")
     with pytest.raises(ValueError, match="port 1 is the reset touch sensor"):

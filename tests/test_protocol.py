@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
+from envs.reflex import Reflex
 from envs.visual_homing import shows_home_poster
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
 from sb3_selfreflect.experiments.protocol import (
@@ -121,6 +122,7 @@ def test_the_protocol_world_is_the_papers_behind_a_low_barrier() -> None:
         assert np.any(inside), "the straight line home crosses the barrier"
         assert info["oracle_steps"] >= 8 and not info["is_success"]
         assert shows_home_poster(world.camera()), "the camera sees the home poster over the barrier"
+    assert world.reflex == Reflex(backoff=0.05, turn=90.0, side="random"), "the robot has the paper's reflex"
     env.close()
 
 

@@ -19,6 +19,7 @@ from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 from envs.actions import exploration_action
 from envs.nxt_link import NXTLink
 from envs.nxt_robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
+from envs.reflex import Reflex
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
 from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
@@ -106,6 +107,12 @@ def _parser() -> argparse.ArgumentParser:
         )
         stage.add_argument("--reflex-port", type=int, default=None, help="its port (default: touch 2, ultrasonic 4)")
         stage.add_argument("--reflex-threshold-cm", type=int, default=8, help="ultrasonic: a bump at or below this")
+        stage.add_argument(
+            "--reflex-side",
+            choices=("random", "freer"),
+            default="random",
+            help="which way it turns: a coin, or the side the ultrasonic on port 4 reads farther",
+        )
         stage.add_argument("--seed", type=int, default=0)
     stages.choices["goal-views"].add_argument("--n", type=int, default=5, help="number of views")
     stages.choices["goal-views"].add_argument("--out", type=Path, required=True)
@@ -135,7 +142,9 @@ def _env(args: argparse.Namespace, **kwargs) -> NXTRobotVecEnv:
     reflex = None
     if args.reflex != "none":
         port = args.reflex_port or {"touch": 2, "ultrasonic": 4}[args.reflex]
-        reflex = RobotReflex(sensor=args.reflex, port=port, threshold_cm=args.reflex_threshold_cm)
+        reflex = RobotReflex(
+            Reflex(side=args.reflex_side), sensor=args.reflex, port=port, threshold_cm=args.reflex_threshold_cm
+        )
     return NXTRobotVecEnv(
         args.camera_url, link, time_scale=args.time_scale, reset_wait=args.reset_wait, reflex=reflex, **kwargs
     )
