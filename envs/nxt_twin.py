@@ -83,7 +83,6 @@ class TwinBrick:
         self._reset_due: float | None = None
         self._release_due: float | None = None
         self._last_tacho = world.robot.tacho.copy()
-        self._solid_rects = world.spec_arena.solid_rects()
 
     # --- telegrams ------------------------------------------------------------------------------
 
@@ -229,7 +228,7 @@ class TwinBrick:
         2.55 m range). Mounted low, it sees every block, the 6 cm barrier included.
         """
         robot = self.world.robot
-        ahead = clearance(self._solid_rects, robot.pose, 0.0) - robot.spec.radius
+        ahead = clearance(self.world.solid_rects, robot.pose, 0.0) - robot.spec.radius
         return float(np.clip(ahead, 0.0, 2.55))
 
     def advance(self, seconds: float) -> None:

@@ -204,7 +204,7 @@ class VisualHomingEnv(gym.Env):
         build_arena(self.client, self.spec_arena)
         self.robot = DiffDriveRobot(self.client, RobotSpec())
         self.geodesic = geodesic_field(self.spec_arena, self.robot.spec.radius)
-        self._solid_rects = self.spec_arena.solid_rects()
+        self.solid_rects = self.spec_arena.solid_rects()  # (n, 4): what the reflex's side rules look at
         half_fov = np.arctan(np.tan(np.deg2rad(self.robot.spec.camera_fov) / 2) * image_width / image_height)
         self.half_horizontal_fov = float(half_fov)
         self.oracle_actions: list[int] | None = None
@@ -316,7 +316,7 @@ class VisualHomingEnv(gym.Env):
         assert self.reflex is not None
         rng = self.np_random
         self.robot.move(-self.reflex.backoff * (1.0 + self.distance_noise * rng.standard_normal()), 0.0)
-        sign = self.reflex.turn_sign(rng, self._solid_rects, self.robot.pose)
+        sign = self.reflex.turn_sign(rng, self.solid_rects, self.robot.pose)
         self.robot.move(0.0, sign * np.deg2rad(self.reflex.turn) * (1.0 + self.turn_noise * rng.standard_normal()))
         return sign
 

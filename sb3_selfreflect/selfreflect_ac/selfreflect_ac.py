@@ -487,14 +487,13 @@ class SelfReflectAC(BaseAlgorithm):
         Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, added to the learning traces and, if
         ``apply``, to the parameters at once.
         """
-        progress = self._current_progress_remaining
-        actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
+        (critic_alpha, critic_kappa), (actor_alpha, actor_kappa) = self._step_sizes()
         self._update_group(
-            self.critic_trace, critic_gradient, self.lr_schedule(progress), self.kappa,
+            self.critic_trace, critic_gradient, critic_alpha, critic_kappa,
             self._critic_params, self.critic_learning_trace, td_error, apply,
         )  # fmt: skip
         self._update_group(
-            self.actor_trace, actor_gradient, self.actor_lr_schedule(progress), actor_kappa,
+            self.actor_trace, actor_gradient, actor_alpha, actor_kappa,
             self._actor_params, self.actor_learning_trace, td_error, apply,
         )  # fmt: skip
         self._n_updates += 1
@@ -507,6 +506,12 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/beta_{name}", trace.beta)
                 self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
+
+    def _step_sizes(self) -> tuple[tuple[float, float | None], tuple[float, float | None]]:
+        """:return: (α, κ) of the critic and of the actor at this point of training"""
+        progress = self._current_progress_remaining
+        actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
+        return (self.lr_schedule(progress), self.kappa), (self.actor_lr_schedule(progress), actor_kappa)
 
     def _update_group(
         self,
@@ -628,15 +633,13 @@ class SelfReflectAC(BaseAlgorithm):
     def _replay(self, sweeps: int, bumps_only: bool) -> None:
         """``sweeps`` backward sweeps of one-step TD updates over the episode's chain (or its bumps)."""
         steps = [t for t in self._chain if t.bumped] if bumps_only else self._chain
-        progress = self._current_progress_remaining
-        alphas = (self.lr_schedule(progress), self.actor_lr_schedule(progress))
-        kappas = (self.kappa, self.kappa if self.actor_kappa is None else self.actor_kappa)
         groups = (self._critic_params, self._actor_params)
+        step_sizes = self._step_sizes()
         for _ in range(sweeps):
             for step in reversed(steps):
                 value, *gradients = self._value_and_gradients(self.policy.q_values(step.obs), step.action)
                 td_error = step.reward + self.gamma * self._value(step.next_obs) - value
-                for params, gradient, alpha, kappa in zip(groups, gradients, alphas, kappas):
+                for params, gradient, (alpha, kappa) in zip(groups, gradients, step_sizes):
                     if params:
                         bounded = self._bounded(alpha, kappa, td_error, gradient, gradient)
                         self._add_to(params, (bounded * td_error) * gradient)
