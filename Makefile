@@ -8,7 +8,7 @@ PYTEST_ARGS ?= -n 2
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-fast lint format demo clean
+.PHONY: install test test-fast lint format demo studio clean
 
 $(STAMP): setup.cfg pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,3 +39,7 @@ clean:
 
 demo: $(STAMP)
 	$(BIN)/python scripts/reproduce_paper.py --seed 0 --out runs/paper --json runs/paper/seed_0.json
+
+# The car studio on http://127.0.0.1:8050/ (draw maps; add MODEL=logs/a2c/SonarCar-v0_1/SonarCar-v0.zip to drive one).
+studio: $(STAMP)
+	$(BIN)/sb3-selfreflect car-studio --map $(or $(MAP),car_map.png) $(if $(MODEL),--model $(MODEL))

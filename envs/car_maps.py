@@ -83,6 +83,25 @@ class CarMap:
         _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
         return bool(labels[start] == labels[goal])
 
+    def problems(self, clearance: float) -> list[str]:
+        """
+        What keeps a car of radius ``clearance`` from driving this map (empty when nothing does): a
+        start or target in a wall or closer to one than ``clearance``, or no way between them.
+        """
+        inflated = self.raster(walls=True, inflate=clearance)
+        found = [
+            f"the {name} ({point[0]:.2f}, {point[1]:.2f}) m is inside a wall or closer to one than the car's "
+            f"radius ({clearance:.2f} m)"
+            for name, point in (("start", self.start), ("target", self.target))
+            if inflated[_cell(point, self)]
+        ]
+        if not found and not self.connected(clearance):
+            found.append(
+                "the target cannot be reached: walls close every way from the start "
+                f"for a car {2 * clearance:.2f} m wide"
+            )
+        return found
+
 
 def _box_corners(cx: float, cy: float, hl: float, hw: float, angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)

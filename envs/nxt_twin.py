@@ -444,8 +444,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     twin = DigitalTwin(args.host, args.nxt_port, args.camera_port, args.time_scale, seed=args.seed).start()
-    print(f"NXT brick on {args.host}:{twin.nxt_port}, camera at {twin.camera_url}; Ctrl-C stops", flush=True)
-    try:
+    try:  # the announcement inside: a Ctrl-C right after it still stops the twin cleanly
+        print(f"NXT brick on {args.host}:{twin.nxt_port}, camera at {twin.camera_url}; Ctrl-C stops", flush=True)
         while True:
             time.sleep(1)
     except KeyboardInterrupt:

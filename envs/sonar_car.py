@@ -61,7 +61,8 @@ class SonarCarEnv(gym.Env):
     steps (``max_episode_steps`` at registration).
 
     ## Info
-    ``is_success`` (target reached this step), ``distance`` to the target, ``position``,
+    ``is_success`` (target reached this step), ``sonars`` (the three distances, metres, as in the
+    observation), ``distance`` to the target, ``position``,
     ``heading``, ``on_sand``, ``touching_wall``, ``map`` (its name).
 
     :param map: map name or file
@@ -215,8 +216,9 @@ class SonarCarEnv(gym.Env):
         angle = (bearing - self.heading + math.pi) % (2 * math.pi) - math.pi
         return np.array([*(s / self.sonar_range for s in sonars), angle / math.pi], dtype=np.float32)
 
-    def _info(self, success: bool, on_sand: bool, touching: bool) -> dict[str, Any]:
+    def _info(self, success: bool, on_sand: bool, touching: bool, sonars: list[float]) -> dict[str, Any]:
         return {
+            "sonars": tuple(sonars),
             "is_success": success,
             "distance": self._distance,
             "position": (self.x, self.y),
@@ -236,7 +238,8 @@ class SonarCarEnv(gym.Env):
         self.target = self.car_map.target
         self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)
         self._trail = [(self.x, self.y)]
-        return self._observation(self._sonars_here()), self._info(False, False, False)
+        sonars = self._sonars_here()
+        return self._observation(sonars), self._info(False, False, False, sonars)
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
         if not self.action_space.contains(action):
@@ -278,7 +281,13 @@ class SonarCarEnv(gym.Env):
                 self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)
             else:
                 terminated = True
-        return self._observation(sonars), float(reward), terminated, False, self._info(success, on_sand, touching)
+        return (
+            self._observation(sonars),
+            float(reward),
+            terminated,
+            False,
+            self._info(success, on_sand, touching, sonars),
+        )
 
     def render(self) -> np.ndarray | None:
         return self.top_down() if self.render_mode == "rgb_array" else None

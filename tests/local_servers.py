@@ -1,4 +1,7 @@
-"""Throw-away servers for the tests: a PostgreSQL server and a Ray head node, on 127.0.0.1 in a temporary directory."""
+"""
+Throw-away servers for the tests: a PostgreSQL server and a Ray head node, on 127.0.0.1 in a
+temporary directory; and a headless Chromium.
+"""
 
 import os
 import secrets
@@ -12,6 +15,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -31,6 +35,32 @@ def postgres_binaries() -> tuple[str, str]:
     if None in found:
         pytest.skip("no PostgreSQL server binaries (initdb, pg_ctl) on PATH")
     return found[0], found[1]  # type: ignore[return-value]
+
+
+@contextmanager
+def headless_chromium(width: int = 1500, height: int = 1000) -> Iterator[Any]:
+    """
+    Debian's Chromium, headless, driven by its ChromeDriver through Selenium (no browser or driver
+    download: both paths are given). Skips the test when they are not installed, unless
+    ``SB3_SELFREFLECT_REQUIRE_BROWSER=1`` (CI sets it), which makes that a failure.
+    """
+    browser, driver = shutil.which("chromium"), shutil.which("chromedriver")
+    if browser is None or driver is None:
+        if os.environ.get("SB3_SELFREFLECT_REQUIRE_BROWSER") == "1":
+            pytest.fail("Chromium and ChromeDriver are required: apt-get install chromium chromium-driver")
+        pytest.skip("no chromium and chromedriver on PATH (apt-get install chromium chromium-driver)")
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = browser
+    for argument in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", f"--window-size={width},{height}"):
+        options.add_argument(argument)
+    session = webdriver.Chrome(service=Service(executable_path=driver), options=options)
+    try:
+        yield session
+    finally:
+        session.quit()
 
 
 @contextmanager

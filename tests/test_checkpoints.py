@@ -40,6 +40,8 @@ def test_a_crash_while_writing_a_file_keeps_the_previous_one(tmp_path, monkeypat
     path = tmp_path / "deep/result.json"
     assert write_atomically(path, '{"a": 1}') == path
     assert path.read_text() == '{"a": 1}'
+    picture = write_atomically(tmp_path / "map.png", b"\x89PNG\r\n\x1a\n\x00\xff")
+    assert picture.read_bytes() == b"\x89PNG\r\n\x1a\n\x00\xff"  # bytes as they are, no text encoding
 
     def crash(*args, **kwargs) -> None:
         raise OSError("disk full")

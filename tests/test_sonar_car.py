@@ -60,8 +60,9 @@ def scripted(walls=(), sand=(), start=(1.0, 3.0, 0.0), target=(7.0, 3.0), **kwar
 def test_sonars_read_the_true_distances() -> None:
     # A wall across at x = 3 (face at 2.95), the border at y = 6 and y = 0.
     env = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], start=(1.0, 3.0, 0.0), sonar_range=4.0)
-    obs, _ = env.reset(seed=0)
+    obs, info = env.reset(seed=0)
     front, left, right, angle = obs * [4, 4, 4, math.pi]
+    assert info["sonars"] == pytest.approx((front, left, right), abs=1e-5)  # metres, the same readings
     assert front == pytest.approx(1.95, abs=1e-3)
     # At ±45° the left ray meets the wall face x = 2.95 after 1.95 / cos 45° = 2.758 m (y = 4.95 < 6).
     assert left == pytest.approx(1.95 / math.cos(math.pi / 4), abs=1e-3)
@@ -312,3 +313,23 @@ def test_png_map_round_trip(tmp_path) -> None:
 def test_bad_kwargs_are_named(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         gym.make("SonarCar-v0", **kwargs)
+
+
+def test_map_problems_name_what_keeps_the_car_from_driving() -> None:
+    start, target = (1.0, 3.0, 0.0), (7.0, 3.0)
+    assert CarMap((8.0, 6.0), (), (), start, target).problems(0.15) == []
+    # A wall face 0.175 m from the start: within a cell of the 0.15 m radius, clear of a 0.05 m one.
+    near = CarMap((8.0, 6.0), ((1.2, 2.0, 1.2, 4.0, 0.05),), (), start, target)
+    assert near.problems(0.15) == [
+        "the start (1.00, 3.00) m is inside a wall or closer to one than the car's radius (0.15 m)"
+    ]
+    assert near.problems(0.05) == []
+    on_target = CarMap((8.0, 6.0), ((7.0, 2.0, 7.0, 4.0, 0.15),), (), start, target)
+    assert [p.split(" (")[0] for p in on_target.problems(0.15)] == ["the target"]
+    across = CarMap((8.0, 6.0), ((5.0, 0.0, 5.0, 6.0, 0.15),), (), start, target)
+    assert across.problems(0.15) == [
+        "the target cannot be reached: walls close every way from the start for a car 0.30 m wide"
+    ]
+    # A gap of 0.4 m lets a 0.3 m car through, not a 0.5 m one.
+    gap = CarMap((8.0, 6.0), ((5.0, 0.0, 5.0, 2.8, 0.1), (5.0, 3.2, 5.0, 6.0, 0.1)), (), start, target)
+    assert gap.problems(0.1) == [] and len(gap.problems(0.25)) == 1

@@ -8,9 +8,9 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 
-def write_atomically(path: str | Path, text: str) -> Path:
+def write_atomically(path: str | Path, text: str | bytes) -> Path:
     """
-    Write ``text`` to a temporary file beside ``path``, then rename it over ``path``: a reader sees
+    Write ``text`` (or bytes) to a temporary file beside ``path``, then rename it over ``path``: a reader sees
     the old file or the whole new one, never a part.
 
     :return: the path written
@@ -19,7 +19,7 @@ def write_atomically(path: str | Path, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(handle, "w") as file:
+        with os.fdopen(handle, "wb" if isinstance(text, bytes) else "w") as file:
             file.write(text)
             file.flush()
             os.fsync(file.fileno())

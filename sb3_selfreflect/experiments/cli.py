@@ -28,6 +28,7 @@ USAGE = (
     "       sb3-selfreflect paper [--seed 0] [--out runs/paper] [--world KEY=VALUE ...]   (docs/PROTOCOL.md)\n"
     "       sb3-selfreflect robot {goal-views,explore,fit-features,train} [flags...]   (docs/ROBOT.md)\n"
     "       sb3-selfreflect twin [--nxt-port 2727] [--camera-port 8000] [--time-scale 1]\n"
+    "       sb3-selfreflect car-studio [--map FILE] [--model PATH] [--port 8050]   (docs/WORLDS.md)\n"
     "       sb3-selfreflect <command> --help   for the flags (they are rl-zoo3's)\n"
     "       set SB3_SELFREFLECT_DEBUG=1 to see tracebacks"
 )
@@ -130,6 +131,7 @@ OWN_COMMANDS: dict[str, str] = {
     "paper": "sb3_selfreflect.experiments.paper",
     "robot": "sb3_selfreflect.experiments.robot",
     "twin": "envs.nxt_twin",
+    "car-studio": "sb3_selfreflect.studio.server",
 }
 
 
