@@ -7,16 +7,16 @@ The worlds know nothing of the learning algorithm: use them with any RL library.
 from gymnasium.envs.registration import register
 
 from envs.bullet import direct_client  # noqa: F401  (imports PyBullet without its banner)
-from envs.grid_homing import GridHomingEnv
-from envs.sonar_car import SonarCarEnv
-from envs.visual_homing import VisualHomingEnv
+from envs.car.sonar_car import SonarCarEnv
+from envs.grid.grid_homing import GridHomingEnv
+from envs.homing.visual_homing import VisualHomingEnv
 
-register(id="GridHoming-v0", entry_point="envs.grid_homing:GridHomingEnv", max_episode_steps=100)
-register(id="VisualHoming-v0", entry_point="envs.visual_homing:VisualHomingEnv", max_episode_steps=500)
-register(id="SonarCar-v0", entry_point="envs.sonar_car:SonarCarEnv", max_episode_steps=400)
+register(id="GridHoming-v0", entry_point="envs.grid.grid_homing:GridHomingEnv", max_episode_steps=100)
+register(id="VisualHoming-v0", entry_point="envs.homing.visual_homing:VisualHomingEnv", max_episode_steps=500)
+register(id="SonarCar-v0", entry_point="envs.car.sonar_car:SonarCarEnv", max_episode_steps=400)
 register(
     id="SonarCarUTrap-v0",
-    entry_point="envs.sonar_car:SonarCarEnv",
+    entry_point="envs.car.sonar_car:SonarCarEnv",
     kwargs={"map": "random_u_trap", "wall_mode": "block"},
     max_episode_steps=400,
 )

@@ -27,7 +27,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-from envs.sonar_car import RANDOM_MAP_SEEDS
+from envs.car.sonar_car import RANDOM_MAP_SEEDS
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]

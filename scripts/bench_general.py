@@ -3,9 +3,14 @@ SelfReflectAC with its defaults on gymnasium's small discrete tasks, beside SB3'
 with theirs, at the same step budget: greedy success per seed, IQM with a 95 % bootstrap CI over
 seeds, learning curves (greedy success at 10 points of training) as a PNG.
 
-Tasks and their reward conventions: FrozenLake 4x4 and 8x8 (not slippery; sparse 0/1 goal),
-CliffWalking (−1 per step, −100 for the cliff, 200-step cap), CartPole (+1 per step, success: a
-greedy return ≥ 195), GridHoming-v0 (this project's world, sparse 0/1 goal).
+Deterministic tasks, a seed solved when every greedy episode succeeds: FrozenLake 4x4 and 8x8
+(not slippery; sparse 0/1 goal), CliffWalking (−1 per step, −100 for the cliff, success: the goal
+before the 200-step cap), CartPole (+1 per step, success: 5 greedy returns ≥ 195), GridHoming-v0
+(this project's world, sparse 0/1 goal). Stochastic tasks, scored by the greedy success rate and
+solved above a share of episodes: slippery FrozenLake 4x4 and 8x8 (200 episodes, ≥ 90 % of the
+optimum), CliffWalking and GridHoming with sticky actions (p = 0.25; 100 episodes, ≥ 0.9), and
+Acrobot (continuous observations, −1 per step; success: a return ≥ −100, 20 episodes, ≥ 0.9).
+Budgets: ``TASKS``.
 
     python scripts/bench_general.py --seeds 10 --workers 2 --out runs/bench_general
     python scripts/bench_general.py --seeds 3 --algos SelfReflectAC --tasks FrozenLake-4x4 \\
@@ -39,7 +44,11 @@ class Task:
     :param min_return: a greedy episode succeeds at this return or more ...
     :param max_length: ... or (when set) by ending before this many steps
     :param env_kwargs: keyword arguments of the env
-    :param eval_episodes: greedy episodes per evaluation (success: all of them succeed)
+    :param eval_episodes: greedy episodes per evaluation
+    :param min_success_rate: a seed solves the task when this share of them succeeds (1: all of them)
+    :param sticky_actions: probability that the world repeats the previous action instead
+        (the Arcade Learning Environment's sticky actions, gymnasium's ``StickyAction``)
+    :param optimum: the best possible success rate, where it is below 1 (computed by value iteration)
     """
 
     env_id: str
@@ -48,15 +57,45 @@ class Task:
     max_length: int | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 1
+    min_success_rate: float = 1.0
+    sticky_actions: float = 0.0
+    optimum: float | None = None
+
+    @property
+    def stochastic(self) -> bool:
+        """Scored by the success rate (its IQM over seeds), not by solved or not."""
+        return self.min_success_rate < 1.0
+
+    def make(self) -> gym.Env:
+        env = gym.make(self.env_id, **self.env_kwargs)
+        return gym.wrappers.StickyAction(env, self.sticky_actions) if self.sticky_actions else env
 
 
+# Slippery FrozenLake's optimum within its step cap (100 and 200 steps): 0.744 and 0.913 by finite-horizon
+# value iteration on the env's own transition table; solved at 90 % of it over 200 greedy episodes.
 TASKS: dict[str, Task] = {
     "FrozenLake-4x4": Task("FrozenLake-v1", 20_000, min_return=1.0, env_kwargs=dict(map_name="4x4", is_slippery=False)),
     "FrozenLake-8x8": Task("FrozenLake-v1", 60_000, min_return=1.0, env_kwargs=dict(map_name="8x8", is_slippery=False)),
     "CliffWalking": Task("CliffWalking-v1", 30_000, max_length=200, env_kwargs=dict(max_episode_steps=200)),
     "CartPole": Task("CartPole-v1", 50_000, min_return=195.0, eval_episodes=5),
     "GridHoming": Task("GridHoming-v0", 10_000, min_return=1.0),
-}
+    "FrozenLake-4x4, slippery": Task(
+        "FrozenLake-v1", 60_000, min_return=1.0, env_kwargs=dict(map_name="4x4", is_slippery=True),
+        eval_episodes=200, min_success_rate=0.9 * 0.744, optimum=0.744,
+    ),
+    "FrozenLake-8x8, slippery": Task(
+        "FrozenLake-v1", 150_000, min_return=1.0, env_kwargs=dict(map_name="8x8", is_slippery=True),
+        eval_episodes=200, min_success_rate=0.9 * 0.913, optimum=0.913,
+    ),
+    "CliffWalking, sticky": Task(
+        "CliffWalking-v1", 50_000, max_length=200, env_kwargs=dict(max_episode_steps=200),
+        eval_episodes=100, min_success_rate=0.9, sticky_actions=0.25,
+    ),
+    "GridHoming, sticky": Task(
+        "GridHoming-v0", 20_000, min_return=1.0, eval_episodes=100, min_success_rate=0.9, sticky_actions=0.25
+    ),
+    "Acrobot": Task("Acrobot-v1", 100_000, min_return=-100.0, eval_episodes=20, min_success_rate=0.9),
+}  # fmt: skip
 ALGOS = ("SelfReflectAC", "SelfReflectAC, no reflection", "A2C", "PPO", "DQN")
 
 
@@ -72,8 +111,9 @@ def make_model(algo: str, env: gym.Env, seed: int, kwargs: dict[str, Any], refle
     return {"A2C": A2C, "PPO": PPO, "DQN": DQN}[algo]("MlpPolicy", env, seed=seed, device="cpu"), None
 
 
-def greedy_success(model, env: gym.Env, task: Task) -> bool:
-    """Whether every one of ``task.eval_episodes`` greedy episodes succeeds."""
+def greedy_rate(model, env: gym.Env, task: Task) -> float:
+    """The share of ``task.eval_episodes`` greedy episodes (seeded 10 000, 10 001, ...) that succeed."""
+    reached = 0
     for episode in range(task.eval_episodes):
         observation, _ = env.reset(seed=10_000 + episode)
         total, length, done = 0.0, 0, False
@@ -81,12 +121,10 @@ def greedy_success(model, env: gym.Env, task: Task) -> bool:
             action, _ = model.predict(observation, deterministic=True)
             observation, reward, terminated, truncated, _ = env.step(int(action))
             total, length, done = total + float(reward), length + 1, terminated or truncated
-        reached = (task.min_return is None or total >= task.min_return) and (
+        reached += (task.min_return is None or total >= task.min_return) and (
             task.max_length is None or (terminated and length < task.max_length)
         )
-        if not reached:
-            return False
-    return True
+    return reached / task.eval_episodes
 
 
 def run_one(
@@ -100,8 +138,7 @@ def run_one(
 
     th.set_num_threads(1)
     task = TASKS[task_name]
-    env = gym.make(task.env_id, **task.env_kwargs)
-    eval_env = gym.make(task.env_id, **task.env_kwargs)
+    env, eval_env = task.make(), task.make()
     model, reflection = make_model(algo, env, seed, kwargs, reflection_kwargs)
     curve: list[tuple[int, bool]] = []
     every = task.steps // 10
@@ -109,30 +146,37 @@ def run_one(
     class Curve(BaseCallback):
         def _on_step(self) -> bool:
             if self.num_timesteps % every == 0:
-                curve.append((self.num_timesteps, greedy_success(self.model, eval_env, task)))
+                curve.append((self.num_timesteps, greedy_rate(self.model, eval_env, task) >= task.min_success_rate))
             return True
 
     callbacks = [Curve()] + ([reflection] if reflection is not None else [])
     started = time.perf_counter()
     model.learn(task.steps, callback=callbacks)
     seconds = time.perf_counter() - started
-    success = greedy_success(model, eval_env, task)
-    return dict(task=task_name, algo=algo, seed=seed, success=success, curve=curve, seconds=seconds)
+    rate = greedy_rate(model, eval_env, task)
+    success = rate >= task.min_success_rate
+    return dict(task=task_name, algo=algo, seed=seed, success=success, rate=rate, curve=curve, seconds=seconds)
 
 
 def summarise(runs: list[dict[str, Any]], tasks: list[str], algos: list[str]) -> str:
-    """A markdown table: per task and algorithm, solved seeds and the IQM [95 % CI] of success."""
+    """
+    A markdown table: per task and algorithm, solved seeds and the IQM [95 % CI] over seeds of the
+    score: solved or not (1/0) on a deterministic task, the greedy success rate on a stochastic one.
+    """
     header = "| task | " + " | ".join(algos) + " |"
     lines = [header, "|" + "---|" * (len(algos) + 1)]
     for task in tasks:
         cells = []
         for algo in algos:
-            success = [float(r["success"]) for r in runs if r["task"] == task and r["algo"] == algo]
-            if not success:
+            cell = [r for r in runs if r["task"] == task and r["algo"] == algo]
+            if not cell:
                 cells.append("–")
                 continue
-            cells.append(f"{int(sum(success))}/{len(success)} · IQM {statistics.iqm(success)}")
-        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+            scores = [float(r["rate"] if TASKS[task].stochastic else r["success"]) for r in cell]
+            solved = sum(bool(r["success"]) for r in cell)
+            cells.append(f"{solved}/{len(cell)} · IQM {statistics.iqm(scores)}")
+        optimum = f" (optimum {TASKS[task].optimum:.2f})" if TASKS[task].optimum else ""
+        lines.append(f"| {task}{optimum} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

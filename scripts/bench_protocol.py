@@ -220,7 +220,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_protocol"))
-    parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="a subset of the variants")
+    parser.add_argument(
+        "--variants",
+        nargs="*",
+        default=list(VARIANTS),
+        choices=list(VARIANTS),
+        metavar="VARIANT",
+        help="a subset of the variants: " + "; ".join(VARIANTS),
+    )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
     add_sweep_arguments(parser)
     args = parser.parse_args()

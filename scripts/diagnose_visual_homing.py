@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
-from envs.visual_homing import VisualHomingEnv, shows_home_poster
+from envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.simulated import FeatureFit, explore

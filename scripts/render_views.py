@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
-from envs.visual_homing import VisualHomingEnv
+from envs.homing.visual_homing import VisualHomingEnv
 
 
 def enlarge(image: np.ndarray, factor: int = 2) -> np.ndarray:

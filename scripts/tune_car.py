@@ -3,7 +3,7 @@ An Optuna study of stock A2C's hyperparameters on SonarCar-v0 for reliability ac
 trial trains ``--seeds-per-trial`` seeds for 50K steps and scores the *worst* seed's deterministic
 success on 20 validation maps (seeds 900 000–900 019, apart from the held-out 1 000 000 up). The
 space is around ``zoo_configs/a2c.yml`` (short rollouts, ``n_steps`` 4–16), which rl-zoo3's own
-A2C space (``n_steps`` ≥ 32) leaves out; docs/BENCHMARKS.md has the study rl-zoo3 ran.
+A2C space (``n_steps`` ≥ 32) leaves out; docs/history/BENCHMARKS.md has the study rl-zoo3 ran.
 
     python scripts/tune_car.py --trials 30 --workers 2 --storage sqlite:///runs/tune_car.db
     python scripts/tune_car.py --trials 30 --storage postgresql+psycopg2://user@db-host/study   # several machines

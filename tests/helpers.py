@@ -155,16 +155,13 @@ def reference_q_lambda_episode(
     alpha: float,
     lam: float,
     kappa: float,
-    bound: str,
     min_reward_scale: float | None = None,
 ) -> list[dict[str, Any]]:
     """
     The action-value configuration (linear actor units, ``critic_head="unit"`` without bias,
-    accumulating traces cut on exploration, an overshoot bound) in float64 numpy: Watkins's Q(λ)
-    on Q(i) = θ(i)·F. One episode ending in termination, from zero traces.
+    accumulating traces cut on exploration, the overshoot bound α / max(1, α κ ‖e‖₂ ‖∇Q(s_t, a_t)‖₂))
+    in float64 numpy: Watkins's Q(λ) on Q(i) = θ(i)·F. One episode ending in termination, from zero traces.
 
-    :param bound: ``"proportional"`` (α / max(1, α κ ‖e‖₁)), ``"nlms"`` (α / max(1, α κ |e·∇Q(s_t, a_t)|))
-        or ``"l2"`` (α / max(1, α κ ‖e‖₂ ‖∇Q(s_t, a_t)‖₂))
     :param min_reward_scale: learn from r / max(std(u), this), u the discounted return so far and
         std over every step; ``None``: the rewards as they are
 
@@ -190,12 +187,7 @@ def reference_q_lambda_episode(
         delta = reward + gamma * v_next - q[action]
         trace *= gamma * lam
         trace[action] += f
-        size = {
-            "nlms": abs(trace[action] @ f),
-            "l2": np.linalg.norm(trace) * np.linalg.norm(f),
-            "proportional": np.abs(trace).sum(),
-        }[bound]
-        step = alpha / max(1.0, alpha * kappa * size)
+        step = alpha / max(1.0, alpha * kappa * np.linalg.norm(trace) * np.linalg.norm(f))
         theta = theta + step * delta * trace
         records.append(dict(action=action, reward=reward, delta=delta, e_theta=trace.copy(), theta=theta.copy()))
     return records

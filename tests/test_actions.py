@@ -3,7 +3,7 @@
 import numpy as np
 
 from envs.actions import ACTION_NAMES, FORWARD, FORWARD_SHARE, TURN_LEFT, TURN_RIGHT, action_name, exploration_action
-from envs.nxt_robot import DEFAULT_ACTIONS
+from envs.nxt.robot import DEFAULT_ACTIONS
 
 
 def test_names_and_ids_agree() -> None:

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from stable_baselines3 import A2C
 
-from envs.car_maps import builtin_map, load_map, save_png
-from envs.sonar_car import SonarCarEnv
+from envs.car.car_maps import builtin_map, load_map, save_png
+from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.studio.car_models import find_vec_normalize, load_car_model
 from sb3_selfreflect.studio.car_studio import CarStudio, StudioError
 from sb3_selfreflect.studio.server import CarStudioServer

@@ -8,7 +8,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
 from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
-from envs.grid_homing import GridHomingEnv
+from envs.grid.grid_homing import GridHomingEnv
 
 NORTH, EAST, SOUTH, WEST = range(4)
 

@@ -2,6 +2,8 @@
 
 import ast
 import inspect
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -37,7 +39,7 @@ def imported_modules(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("folder", list(FORBIDDEN), ids=lambda folder: folder.relative_to(ROOT).as_posix())
 def test_each_layer_imports_only_the_layers_below_it(folder: Path) -> None:
-    for path in folder.glob("*.py"):
+    for path in folder.rglob("*.py"):
         for module in imported_modules(path):
             for forbidden in FORBIDDEN[folder]:
                 assert not (module == forbidden or module.startswith(forbidden + ".")), f"{path.name} imports {module}"
@@ -48,8 +50,22 @@ def test_each_layer_imports_only_the_layers_below_it(folder: Path) -> None:
 
 
 def test_no_grab_bag_modules() -> None:
-    names = {path.name for path in [*PACKAGE.rglob("*.py"), *(ROOT / "envs").glob("*.py")]}
+    names = {path.name for path in [*PACKAGE.rglob("*.py"), *(ROOT / "envs").rglob("*.py")]}
     assert not names & {"utils.py", "helpers.py", "misc.py", "common.py"}
+
+
+def test_the_worlds_do_not_import_the_hardware_link() -> None:
+    # A new world is a folder of envs/ and a register() call; none of them loads nxt-python.
+    for package in ("homing", "car", "grid"):
+        for path in (ROOT / "envs" / package).rglob("*.py"):
+            for module in imported_modules(path):
+                assert not module.startswith(("envs.nxt", "nxt")), f"{path.relative_to(ROOT)} imports {module}"
+    loaded = subprocess.run(
+        [sys.executable, "-c", "import sys, envs; print(' '.join(sorted(sys.modules)))"],
+        capture_output=True, text=True, check=True, cwd=ROOT,
+    ).stdout.split()  # fmt: skip
+    assert not [m for m in loaded if m.startswith(("envs.nxt", "nxt"))], "importing envs loads the robot's link"
+    assert {"envs.homing.visual_homing", "envs.car.sonar_car", "envs.grid.grid_homing"} <= set(loaded)
 
 
 def constructor_defaults(cls: type) -> dict:

@@ -24,7 +24,7 @@ CONFIGURATIONS: dict[str, tuple[dict[str, Any], dict[str, Any], int, float]] = {
 
 
 # The defaults with the reflection callback reach home from 4 of 10 seeds on this world, behind
-# A2C's 7 (docs/BENCHMARKS.md: the paper's rule rewinds the failed episodes Q-learning leaves its
+# A2C's 7 (docs/history/BENCHMARKS.md: the paper's rule rewinds the failed episodes Q-learning leaves its
 # loops by); that open gap is the benchmark's, not a test's to hide, so it is not asserted here.
 @pytest.mark.parametrize(("configuration", "with_reflection"), [("paper", False), ("paper", True), ("defaults", False)])
 def test_greedy_policy_reaches_home(configuration: str, with_reflection: bool) -> None:

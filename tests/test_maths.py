@@ -9,7 +9,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC, paper_hyperparameters
 from sb3_selfreflect.common.normalization import RewardScaler, RunningMeanVar
-from sb3_selfreflect.selfreflect_ac.traces import beta_hestenes_stiefel
+from sb3_selfreflect.selfreflect_ac.traces import beta_hestenes_stiefel, beta_polak_ribiere
 
 K, A = 5, 3
 
@@ -76,18 +76,16 @@ def test_closed_form_gradients_equal_autograd() -> None:
     np.testing.assert_allclose(grad_theta.numpy(), expected, rtol=1e-5, atol=1e-8)
 
 
-@pytest.mark.parametrize("actor_update", ["winner", "all"])
-def test_algorithm_gradients_mask_the_winner_only(actor_update: str) -> None:
+def test_algorithm_gradients_mask_the_winner_only() -> None:
     env = ScriptedFeatureEnv(*scripted_episode())
-    model = make_model(env, actor_update=actor_update)
+    model = make_model(env)
     obs = th.as_tensor(env.features[:1])
     action, value, grad_w, grad_theta = model._act_with_gradients(obs, explore=True)
     policy = model.policy
     q = policy.q_values(obs).detach().numpy()[0]
     w = policy.critic_net.weight.detach().numpy()[0]
     full = (value * (1 - value) * w * q * (1 - q))[:, None] * env.features[0][None, :]
-    if actor_update == "winner":
-        full[np.arange(A) != action] = 0.0
+    full[np.arange(A) != action] = 0.0
     assert action == int(np.argmax(q))
     np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), full, rtol=1e-5, atol=1e-8)
     np.testing.assert_allclose(grad_w.numpy(), value * (1 - value) * q, rtol=1e-5)
@@ -110,7 +108,6 @@ def test_hidden_layer_gradients_match_finite_differences(
         actor_activation=actor_activation,
         critic_activation=critic_activation,
         critic_head=critic_head,
-        critic_bias=True,
         actor_init_std=0.7,
     ).double()
     obs = th.as_tensor(np.random.default_rng(1).uniform(0, 1, (1, K)))
@@ -137,20 +134,20 @@ def test_hidden_layer_gradients_match_finite_differences(
 
 
 @pytest.mark.parametrize(
-    ("mode", "beta_rule", "truncate", "actor_update"),
+    ("mode", "beta_rule", "truncate"),
     [
-        ("accumulating", "PR", False, "winner"),
-        ("accumulating", "PR", True, "all"),
-        ("conjugate", "PR", False, "winner"),
-        ("conjugate", "FR", False, "winner"),
-        ("conjugate", "HS", True, "winner"),
-        ("conjugate", "HS", False, "all"),
+        ("accumulating", "PR", False),
+        ("accumulating", "PR", True),
+        ("conjugate", "PR", False),
+        ("conjugate", "FR", False),
+        ("conjugate", "HS", True),
+        ("conjugate", "HS", False),
     ],
 )
-def test_episode_matches_numpy_reference(mode: str, beta_rule: str, truncate: bool, actor_update: str) -> None:
+def test_episode_matches_numpy_reference(mode: str, beta_rule: str, truncate: bool) -> None:
     features, rewards = scripted_episode(seed=7)
     env = ScriptedFeatureEnv(features, rewards, truncate=truncate)
-    model = make_model(env, trace_mode=mode, beta_rule=beta_rule, lambda_max=0.95, actor_update=actor_update)
+    model = make_model(env, trace_mode=mode, beta_rule=beta_rule, lambda_max=0.95)
     theta0 = model.policy.actor_layer().weight.detach().numpy().copy()
     w0 = model.policy.critic_net.weight.detach().numpy().ravel().copy()
     recorder = Recorder()
@@ -168,7 +165,7 @@ def test_episode_matches_numpy_reference(mode: str, beta_rule: str, truncate: bo
         lam=0.8,
         beta_rule=beta_rule,
         lambda_max=0.95,
-        winner=actor_update == "winner",
+        winner=True,
     )
     assert len(recorder.steps) == len(expected) == 4
     lambdas = []
@@ -204,14 +201,14 @@ def assert_steps_match(got: list[dict], want: list[dict]) -> None:
 def test_traces_and_learning_traces_restart_from_zero_each_episode(mode: str) -> None:
     features, rewards = scripted_episode(seed=11)
     env = ScriptedFeatureEnv(features, rewards)  # every reset replays the same episode
-    model = make_model(env, trace_mode=mode, lambda_max=0.95, actor_update="all")
+    model = make_model(env, trace_mode=mode, lambda_max=0.95)
     theta, w = initial_parameters(model)
     recorder = Recorder()
     model.learn(2 * len(rewards), callback=recorder)
     expected = []
     for _ in range(2):  # the second episode starts from the first one's parameters, with zero traces
         episode = reference_episode(
-            theta, w, features, rewards, False, **REFERENCE, mode=mode, beta_rule="PR", winner=False
+            theta, w, features, rewards, False, **REFERENCE, mode=mode, beta_rule="PR", winner=True
         )
         expected += episode
         theta, w = episode[-1]["theta"], episode[-1]["w"]
@@ -221,9 +218,7 @@ def test_traces_and_learning_traces_restart_from_zero_each_episode(mode: str) ->
 def test_an_exploring_actor_learns_through_the_action_it_took() -> None:
     features, rewards = scripted_episode(seed=2)
     env = ScriptedFeatureEnv(features, rewards)
-    model = make_model(
-        env, exploration_initial_eps=1.0, exploration_final_eps=1.0, lambda_max=0.95, actor_update="winner", seed=4
-    )
+    model = make_model(env, exploration_initial_eps=1.0, exploration_final_eps=1.0, lambda_max=0.95, seed=4)
     theta, w = initial_parameters(model)
     recorder = Recorder()
     model.learn(len(rewards), callback=recorder)
@@ -268,6 +263,14 @@ def test_beta_rules_equal_reference(rule: str) -> None:
         lam = float(np.clip(beta / (0.9 * abs(delta)), 0.0, 1.0))
         assert trace.lambda_t == pytest.approx(lam, rel=1e-4, abs=1e-6)
         g_prev, p_prev = g, -g + beta * p_prev
+
+
+def test_polak_ribiere_is_clipped_at_zero() -> None:
+    # (g − g_prev)·g / ‖g_prev‖²: −0.25 for a gradient that shrank along g_prev, so PR⁺ gives 0; 2 when it grew.
+    previous = th.tensor([1.0, 0.0], dtype=th.float64)
+    shrank, grew = th.tensor([0.5, 0.0], dtype=th.float64), th.tensor([2.0, 0.0], dtype=th.float64)
+    assert beta_polak_ribiere(shrank, previous, th.zeros(2, dtype=th.float64)) == 0.0
+    assert beta_polak_ribiere(grew, previous, th.zeros(2, dtype=th.float64)) == pytest.approx(2.0)
 
 
 def test_conjugate_lambda_is_bounded_on_random_data() -> None:
@@ -324,32 +327,32 @@ def test_hs_beta_is_the_same_from_float32_and_float64_near_a_zero_denominator() 
     assert betas[1] == pytest.approx(reference_beta("HS", g, g_prev, p_prev), rel=1e-9)
 
 
-def test_signed_denominator_gives_zero_lambda_for_a_negative_td_error() -> None:
+def test_conjugate_lambda_divides_by_the_size_of_a_negative_td_error() -> None:
     grads = [np.array([1.0, 0.5]), np.array([0.8, 0.9])]
-    lambdas = {}
-    for denominator in ("abs", "signed"):
-        trace = EligibilityTrace(2, 0.9, 0.0, "conjugate", "FR", 1.0, lambda_denominator=denominator)
-        trace.step(th.as_tensor(grads[0], dtype=th.float32), 0.5)
-        trace.step(th.as_tensor(grads[1], dtype=th.float32), -0.4)
-        lambdas[denominator] = trace.lambda_t
+    trace = EligibilityTrace(2, 0.9, 0.0, "conjugate", "FR", 1.0)
+    trace.step(th.as_tensor(grads[0], dtype=th.float32), 0.5)
+    trace.step(th.as_tensor(grads[1], dtype=th.float32), -0.4)
     g0, g1 = -2 * 0.5 * grads[0], -2 * -0.4 * grads[1]
-    assert lambdas["abs"] == pytest.approx(min(1.0, (g1 @ g1) / (g0 @ g0) / (0.9 * 0.4)), rel=1e-6)
-    assert lambdas["signed"] == 0.0
+    expected = min(1.0, (g1 @ g1) / (g0 @ g0) / (0.9 * 0.4))
+    assert expected > 0.0 and trace.lambda_t == pytest.approx(expected, rel=1e-6)
 
 
-@pytest.mark.parametrize("bound", ["obgd", "proportional", "nlms", "l2"])
-@pytest.mark.parametrize("scale", [1.0, 1000.0])
-def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float, bound: str) -> None:
-    # Features ×1000 make the plain step 10⁶ times larger; the bounded step shrinks with ‖e‖₁.
+def overshoot_shifts(scale: float, kappa: float | None) -> list[tuple[float, float]]:
+    """
+    (|ΔV(s_t)|, |δ_t|) of each update on features ×``scale``, with the default head and linear units
+    on the features (sigmoid units would saturate): V = w Q(a) is linear in θ, so the bound is exact.
+    """
     features, rewards = scripted_episode(seed=4, steps=4)
     env = ScriptedFeatureEnv(features * scale, rewards)
     env.observation_space = gym.spaces.Box(0.0, scale, (K,), np.float32)
-    model = make_model(env, kappa=2.0, overshoot_bound=bound, learning_rate=1.0, actor_learning_rate=1.0)
+    model = SelfReflectAC(
+        "BlendedPolicy", env, learning_rate=1.0, kappa=kappa, scale_rewards=False, seed=3,
+        exploration_initial_eps=0.0, exploration_final_eps=0.0,
+        policy_kwargs=dict(net_arch=[], with_bias=False, normalize_features=False),
+    )  # fmt: skip
     shifts = []
 
     class Shift(BaseCallback):
-        """|ΔV(s_t)| of the update against |δ_t|."""
-
         def _on_step(self) -> bool:
             obs = th.as_tensor(self.locals["obs_tensor"])
             with th.no_grad():
@@ -358,11 +361,18 @@ def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float
             return True
 
     model.learn(len(rewards), callback=Shift())
-    assert all(np.isfinite(model.policy.actor_layer().weight.detach().numpy()).ravel())
-    for shift, delta in shifts:
-        # About |δ|/κ·(1 + 1): never an overshoot; the proportional bound's shift also shrinks with |δ|.
-        limit = max(delta, 1.0) if bound == "obgd" else delta
-        assert shift <= limit * 0.75 + 1e-7, (shift, delta)
+    return shifts
+
+
+@pytest.mark.parametrize("scale", [1.0, 1000.0])
+def test_the_overshoot_bound_keeps_the_step_on_v_below_the_td_error(scale: float) -> None:
+    # Unbounded, the same updates move V(s_t) by more than |δ_t|, or diverge (the premise, checked here).
+    unbounded = [shift / delta for shift, delta in overshoot_shifts(scale, kappa=None) if delta > 1e-6]
+    assert not np.isfinite(unbounded).all() or max(unbounded) > 1.5
+    bounded = overshoot_shifts(scale, kappa=2.0)
+    assert np.isfinite(bounded).all()
+    for shift, delta in bounded:
+        assert shift <= delta / 2.0 + 1e-6, (shift, delta)  # at most |δ|/κ: never an overshoot
 
 
 @pytest.mark.parametrize("min_scale, size", [(0.0, 5.0), (1.0, 5.0), (1.0, 0.05)])
@@ -391,43 +401,33 @@ def test_reward_scaler_and_feature_statistics_match_numpy(min_scale: float, size
     np.testing.assert_allclose(stats.var.numpy(), samples.var(axis=0, ddof=1), rtol=1e-10)
 
 
-def test_winner_head_reads_the_taken_unit() -> None:
+def test_unit_head_reads_the_taken_unit_with_a_fixed_weight() -> None:
     env = ScriptedFeatureEnv(*scripted_episode(seed=9))
-    kwargs = dict(critic_head="winner", critic_activation="linear", critic_bias=True, actor_init_std=0.8)
+    kwargs = dict(critic_head="unit", critic_activation="linear", critic_init=0.8, actor_init_std=0.8)
     model = make_model(env, policy_kwargs=kwargs)
     policy = model.policy
-    with th.no_grad():
-        policy.critic_net.weight.copy_(th.tensor([[-1.0, 0.5, 2.0]]))
-        policy.critic_net.bias.fill_(0.3)
+    assert policy.critic_parameters() == [] and not policy.critic_net.weight.requires_grad
     obs = th.as_tensor(env.features[:4])
     q = policy.q_values(obs).detach().numpy()
-    w = np.array([-1.0, 0.5, 2.0])
     winners = np.argmax(q, axis=1)
     np.testing.assert_array_equal(policy.winners(policy.q_values(obs)).numpy(), winners)
-    np.testing.assert_allclose(
-        policy.predict_values(obs).detach().numpy(), w[winners] * q[np.arange(4), winners] + 0.3, rtol=1e-6
-    )
+    np.testing.assert_allclose(policy.predict_values(obs).detach().numpy(), 0.8 * q[np.arange(4), winners], rtol=1e-6)
     taken = th.tensor([0, 1, 2, 0])
     np.testing.assert_allclose(
-        policy.value_from_q(policy.q_values(obs), taken).detach().numpy(),
-        w[taken] * q[np.arange(4), taken] + 0.3,
-        rtol=1e-6,
+        policy.value_from_q(policy.q_values(obs), taken).detach().numpy(), 0.8 * q[np.arange(4), taken], rtol=1e-6
     )
-    # Through the algorithm: ∂V/∂θ_a = w_a Q_a (1 − Q_a) F on the taken row only, ∂V/∂w = Q_a on a, ∂V/∂b = 1.
+    # Through the algorithm: ∂V/∂θ_a = w Q_a (1 − Q_a) F on the taken row only; nothing for the critic.
     model.exploration_rate = 0.0
     action, value, grad_w, grad_theta = model._act_with_gradients(obs[:1], explore=False)
     qa = q[0, action]
-    assert action == int(np.argmax(q[0])) and value == pytest.approx(w[action] * qa + 0.3, rel=1e-6)
-    expected_w = np.zeros(A + 1)
-    expected_w[action], expected_w[A] = qa, 1.0
-    np.testing.assert_allclose(grad_w.numpy(), expected_w, rtol=1e-6)
+    assert action == int(np.argmax(q[0])) and value == pytest.approx(0.8 * qa, rel=1e-6)
+    assert grad_w.numel() == 0
     expected_theta = np.zeros((A, K))
-    expected_theta[action] = w[action] * qa * (1 - qa) * env.features[0]
+    expected_theta[action] = 0.8 * qa * (1 - qa) * env.features[0]
     np.testing.assert_allclose(grad_theta.numpy().reshape(A, K), expected_theta, rtol=1e-5, atol=1e-8)
 
 
-@pytest.mark.parametrize("bound", ["l2", "proportional", "nlms"])
-def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy(bound: str) -> None:
+def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy() -> None:
     # The constructor's defaults, with one linear layer in place of the hidden ones, so that numpy can
     # write the step out: accumulating traces cut on exploration, the l2 bound, rewards scaled down
     # by the spread of the return (rewards ×20 so that it is above 1 and the scaling acts), unit head.
@@ -443,16 +443,15 @@ def test_the_default_configuration_is_watkins_q_lambda_and_matches_numpy(bound: 
         exploration_final_eps=0.5,
         seed=1,
         policy_kwargs=dict(net_arch=[], with_bias=False, normalize_features=False, actor_init_std=0.5),
-        **({} if bound == "l2" else dict(overshoot_bound=bound)),  # the default, or the option
     )
     assert model.policy.critic_parameters() == []  # the unit head's weight is fixed, no bias
     theta = model.policy.actor_layer().weight.detach().numpy().copy()
     recorder = Recorder()
     model.learn(len(rewards), callback=recorder)
     taken = [step["action"] for step in recorder.steps]
-    assert (model.kappa, model.overshoot_bound, model.scale_rewards) == (2.0, bound, True)
+    assert (model.kappa, model.scale_rewards) == (2.0, True)
     expected = reference_q_lambda_episode(
-        theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0, bound=bound, min_reward_scale=1.0
+        theta, features, rewards, taken, gamma=0.9, alpha=0.8, lam=0.8, kappa=2.0, min_reward_scale=1.0
     )
     learned = [want["reward"] for want in expected]
     assert any(r != raw for r, raw in zip(learned, rewards)) and learned[0] == pytest.approx(rewards[0]), (

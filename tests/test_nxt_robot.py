@@ -17,15 +17,16 @@ import nxt.motor
 import nxt.sensor
 import nxt.sensor.generic
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
 import envs  # noqa: F401  (registers the ids)
-from envs.frame_grabber import CameraError
-from envs.nxt_link import NXTLink, RobotLinkError, SensorError
-from envs.nxt_robot import NXTRobotVecEnv, RobotReflex
-from envs.nxt_twin import DigitalTwin
-from envs.reflex import Reflex
-from envs.transition_log import read_log
+from envs.homing.reflex import Reflex
+from envs.nxt.frame_grabber import CameraError
+from envs.nxt.link import NXTLink, RobotLinkError, SensorError
+from envs.nxt.robot import NXTRobotVecEnv, RobotReflex
+from envs.nxt.transition_log import read_log
+from envs.nxt.twin import DigitalTwin
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
 from sb3_selfreflect.vision.visual_goal import VisualGoal
@@ -58,6 +59,18 @@ def motors_stopped(twin: DigitalTwin) -> bool:
 
 def transitions(tmp_path) -> list[dict]:
     return [r for r in read_log(tmp_path / "log") if r["kind"] == "transition"]
+
+
+def when(condition, action, timeout: float = 10.0) -> threading.Thread:
+    """In a thread: once ``condition()`` holds, call ``action()`` (an event, not a fixed delay)."""
+
+    def watch() -> None:
+        if eventually(condition, timeout):
+            action()
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
 
 
 def eventually(condition, timeout: float = 5.0) -> bool:
@@ -149,14 +162,17 @@ def test_bad_actions_are_rejected(twin, tmp_path) -> None:
     env.close()
 
 
-def test_selfreflect_ac_trains_through_the_robot(twin, tmp_path) -> None:
+def test_selfreflect_ac_updates_online_through_the_robot_and_logs_every_step(twin, tmp_path) -> None:
     world = gym.make("VisualHoming-v0", terminate_on_success=False).unwrapped  # the twin's arena, its own client
     features = fit_features(world, FeatureFit(exploration_images=120, feature_kwargs=dict(epochs=300)), seed=0)
     world.close()
     env = robot(twin, tmp_path, goal=VisualGoal(features), max_episode_steps=5)
     model = SelfReflectAC("BlendedPolicy", env, seed=0, actor_learning_rate=0.05)
+    before = [p.detach().clone() for p in model.policy.actor_parameters()]
     model.learn(500, callback=[SelfReflectionCallback(), StopTrainingOnMaxEpisodes(3)])
     assert len(model.episode_history) == 3
+    after = model.policy.actor_parameters()
+    assert any(not th.equal(a, b) for a, b in zip(after, before)) and all(th.isfinite(a).all() for a in after)
     logged = transitions(tmp_path)
     assert len(logged) == model.num_timesteps == sum(e.length for e in model.episode_history)
     assert all("deep_nrb" in r and "reward" in r for r in logged)
@@ -389,8 +405,11 @@ def test_camera_server_restart_is_survived(twin, tmp_path) -> None:
     env.reset()
     env.step(np.array([0]))
     twin.kill_camera()
-    threading.Timer(0.5, twin.start_camera).start()
+    # Back once the grabber has seen it gone (and is retrying): the step waits for a fresh frame.
+    reconnects = env.grabber.reconnects
+    restart = when(lambda: env.grabber.reconnects > reconnects, twin.start_camera)
     _, _, done, _ = env.step(np.array([1]))
+    restart.join(timeout=10)
     assert not done[0] and env.grabber.reconnects >= 1
     env.step(np.array([0]))
     assert motors_stopped(twin)
@@ -403,7 +422,13 @@ def test_ctrl_c_mid_episode_stops_the_motors_and_keeps_the_log(twin, tmp_path) -
     env.reset()
     env.step(np.array([0]))
     env.step(np.array([0]))
-    threading.Timer(0.1, os.kill, (os.getpid(), signal.SIGINT)).start()
+    # Ctrl-C while the motors run: once the twin has received the next drive command.
+    since = len(twin.received)
+
+    def driving() -> bool:
+        return any(opcode == SET_OUT_STATE and power for _, opcode, power in telegrams(twin, since))
+
+    when(driving, lambda: os.kill(os.getpid(), signal.SIGINT))
     with pytest.raises(KeyboardInterrupt):
         for _ in range(50):
             env.step(np.array([0]))
@@ -424,8 +449,10 @@ def test_watchdog_aborts_a_stalled_step(twin, tmp_path) -> None:
     twin.stall_seconds, twin.stalled_replies = 3.0, 1
     started = time.monotonic()
     _, _, done, info = env.step(np.array([0]))
+    # Well before the socket's own 30 s (the twin answers the new connection once its stall is over).
     assert done[0] and time.monotonic() - started < 10
-    assert any("watchdog" in event for event in info[0]["link_events"]) or "link_failure" in info[0]
+    assert info[0]["link_events"][0] == "watchdog: step too long, link aborted"
+    assert "NXT link failed" in info[0]["link_failure"]
     assert motors_stopped(twin)
     env.close()
 
@@ -446,7 +473,7 @@ def test_twin_runs_from_the_command_line() -> None:
             probe.bind(("127.0.0.1", 0))
             ports.append(probe.getsockname()[1])
     process = subprocess.Popen(
-        [sys.executable, "-m", "envs.nxt_twin", "--nxt-port", str(ports[0]), "--camera-port", str(ports[1])],
+        [sys.executable, "-m", "envs.nxt.twin", "--nxt-port", str(ports[0]), "--camera-port", str(ports[1])],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

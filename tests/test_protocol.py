@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from envs.reflex import Reflex
-from envs.visual_homing import shows_home_poster
+from envs.homing.reflex import Reflex
+from envs.homing.visual_homing import shows_home_poster
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
 from sb3_selfreflect.experiments.protocol import (
     PROTOCOL_WORLD,
@@ -133,21 +133,12 @@ def test_an_episode_at_the_step_cap_is_a_failure_even_at_home() -> None:
     assert not protocol_record(0, {**info, "is_success": False}, truncated=False, learned=True).success
 
 
-def imitate_oracle_module():
-    sys.path.insert(0, str(ROOT / "scripts"))
-    try:
-        import imitate_oracle
-    finally:
-        sys.path.remove(str(ROOT / "scripts"))
-    return imitate_oracle
-
-
 def test_imitation_rollouts_label_the_oracles_way_home_and_only_that() -> None:
-    """scripts/imitate_oracle.py: the oracle's episode is labelled step by step; a visual-stop one is not."""
+    """The oracle's episode is labelled step by step; a visual-stop one is not."""
+    from sb3_selfreflect.experiments import imitation as module
     from sb3_selfreflect.vision.simulated import fit_features
     from sb3_selfreflect.vision.visual_goal import VisualGoal
 
-    module = imitate_oracle_module()
     env = gym.make("VisualHoming-v0", max_episode_steps=None, **{**PROTOCOL_WORLD, "terminate_on_success": False})
     _, info = env.reset(seed=3)
     fit = FeatureFit(n_goal_views=3, goal_view_distances=(0.0,), exploration_images=60)
@@ -165,8 +156,9 @@ def test_imitation_rollouts_label_the_oracles_way_home_and_only_that() -> None:
 
 
 def test_imitation_policy_minimises_the_regularised_cross_entropy() -> None:
-    """scripts/imitate_oracle.py's linear policy: at its fit, a numpy gradient of its loss is zero."""
-    LinearPolicy = imitate_oracle_module().LinearPolicy
+    """The imitation's linear policy: at its fit, a numpy gradient of its loss is zero."""
+    from sb3_selfreflect.experiments.imitation import LinearPolicy
+
     rng = np.random.default_rng(0)
     x = rng.normal(size=(300, 5)) * [1.0, 2.0, 0.5, 1.0, 3.0] + 4.0
     y = np.argmax(x[:, :3] - x[:, :3].mean(axis=0) + rng.normal(scale=0.5, size=(300, 3)), axis=1)

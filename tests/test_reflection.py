@@ -71,17 +71,14 @@ def test_rewind_of_failures_waits_for_a_first_success_unless_told() -> None:
     assert decide(literal, lengths, failed) == [None, "rewind", "rewind", "reflect", "rewind"]
 
 
-def test_success_window_spares_failures_long_after_the_last_success() -> None:
-    # One early success, then failures: rewound every other episode for ever by default; with
-    # success_window=3 only while the success is among the three episodes before.
+def test_after_one_early_success_failures_are_rewound_every_other_episode() -> None:
+    # Any past success allows a rewind; at most one in a row (max_consecutive_rewinds=1).
     lengths = [500, 30, 500, 500, 500, 500, 500, 500]
     failed = (0, 2, 3, 4, 5, 6, 7)
     by_default = decide_and_record(PaperRule(rewind_after=1), lengths, failed)
     assert by_default == [None, None, "rewind", None, "rewind", None, "rewind", None]
-    recent = PaperRule(rewind_after=1, success_window=3)
-    assert decide_and_record(recent, lengths, failed) == [None, None, "rewind", None, "rewind", None, None, None]
-    with pytest.raises(ValueError, match="success_window"):
-        PaperRule(success_window=0)
+    no_limit = PaperRule(rewind_after=1, max_consecutive_rewinds=None)
+    assert decide_and_record(no_limit, lengths, failed) == [None, None, *["rewind"] * 6]
 
 
 def test_history_window_forgets_an_early_long_episode() -> None:
@@ -161,10 +158,11 @@ def test_rewind_divides_by_rho(rho: float) -> None:
     np.testing.assert_allclose(parameters(model), (end - (end - start)) / rho, atol=1e-5)
 
 
-def test_reflect_before_any_episode_is_an_error() -> None:
+def test_reflect_or_rewind_before_any_episode_is_an_error() -> None:
     model = model_on(episode_env())
-    with pytest.raises(RuntimeError, match="cannot rewind"):
-        model.rewind()
+    for decide_now, name in ((model.reflect, "reflect"), (model.rewind, "rewind")):
+        with pytest.raises(RuntimeError, match=f"cannot {name}"):
+            decide_now()
 
 
 def test_callback_applies_the_paper_rule_during_training() -> None:

@@ -30,7 +30,7 @@ def parameters(model: SelfReflectAC) -> np.ndarray:
     return th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).numpy().copy()
 
 
-def test_learns_with_non_default_kwargs_and_hidden_layers() -> None:
+def test_non_default_kwargs_and_hidden_layers_run_and_parse_their_schedules() -> None:
     model = SelfReflectAC(
         "BlendedPolicy",
         grid(),
@@ -39,8 +39,6 @@ def test_learns_with_non_default_kwargs_and_hidden_layers() -> None:
         gamma=0.8,
         trace_mode="accumulating",
         trace_lambda=0.5,
-        actor_trace_lambda=0.3,
-        actor_update="all",
         rho=0.95,
         exploration_initial_eps=0.5,
         policy_kwargs=dict(net_arch=[8], with_bias=True, critic_activation="linear"),
@@ -247,9 +245,8 @@ def test_bad_spaces_and_settings_are_named() -> None:
         (dict(beta_rule="DY"), "beta_rule='DY'"),
         (dict(gamma=1.2), "gamma=1.2"),
         (dict(trace_lambda=-0.1), "trace_lambda=-0.1"),
-        (dict(actor_trace_lambda=2.0), "actor_trace_lambda=2.0"),
         (dict(lambda_max=1.5), "lambda_max=1.5"),
-        (dict(actor_update="loser"), "actor_update='loser'"),
+        (dict(kappa=0.0), "kappa=0.0"),
         (dict(rho=0.0), "rho=0.0"),
         (dict(exploration_final_eps=-1.0), "exploration_final_eps"),
         (dict(learning_rate=-0.1), "learning_rate=-0.1"),
@@ -315,7 +312,7 @@ def test_a_mid_episode_reset_warns_that_the_learning_traces_are_dropped(tmp_path
 
 
 def test_save_load_keeps_the_reward_scale_and_feature_statistics(tmp_path) -> None:
-    kwargs = dict(scale_rewards=True, kappa=2.0, policy_kwargs=dict(normalize_features=True, critic_bias=True))
+    kwargs = dict(scale_rewards=True, kappa=2.0, policy_kwargs=dict(normalize_features=True))
     model = SelfReflectAC("BlendedPolicy", grid(step_reward=-0.1), seed=5, **kwargs)
     model.learn(400)
     assert model.reward_scaler.count == 400 and model.policy.feature_normalizer.count == 400

@@ -11,8 +11,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
-from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, load_map, random_map, save_png, u_trap_map, u_trap_of
-from envs.sonar_car import SonarCarEnv
+from envs.car.car_maps import BUILTIN_MAPS, GRID, CarMap, load_map, random_map, save_png, u_trap_map, u_trap_of
+from envs.car.sonar_car import SonarCarEnv
 
 
 @pytest.mark.parametrize("name", [*BUILTIN_MAPS, "random"])
@@ -92,7 +92,8 @@ def test_driving_straight_into_a_wall_never_passes_it(speed: float) -> None:
     for _ in range(40):
         _, reward, _, _, info = env.step(0)
         assert info["position"][0] < 2.95 - env.car_radius + 1e-6
-    assert info["touching_wall"] and reward < 0
+    # Pressed against the wall the car gets no closer: life penalty −2 plus the wall's −5.
+    assert info["touching_wall"] and reward == env.life_penalty + env.wall_reward == -7.0
     slow = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], speed=speed, wall_mode="slow")
     xs = []
     for _ in range(40):

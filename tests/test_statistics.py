@@ -8,10 +8,11 @@ from sb3_selfreflect.experiments import statistics
 
 
 def test_iqm_is_the_mean_of_the_middle_half() -> None:
-    values = np.array([7.0, 0.0, 5.0, 1.0, 6.0, 2.0, 4.0, 3.0])
+    # Skewed, so that the mean (15.2) is not the IQM (a symmetric sample cannot tell them apart).
+    values = np.array([100.0, 0.0, 5.0, 1.0, 6.0, 2.0, 4.5, 3.0])
     estimate = statistics.iqm(values)
-    assert estimate.point == pytest.approx((2 + 3 + 4 + 5) / 4)
-    assert 0.0 <= estimate.low <= estimate.point <= estimate.high <= 7.0
+    assert estimate.point == pytest.approx((2 + 3 + 4.5 + 5) / 4)
+    assert 0.0 <= estimate.low <= estimate.point <= estimate.high <= 100.0
     # Two tasks pool their runs: the middle half of all eight values.
     matrix = np.array([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0], [3.0, 13.0]])
     assert statistics.aggregate({"m": matrix})["m"].point == pytest.approx((2 + 3 + 10 + 11) / 4)

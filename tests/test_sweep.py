@@ -15,8 +15,6 @@ import pytest
 
 from sb3_selfreflect.experiments.sweep import Job, resolve_backend, result_path, run_sweep
 
-pytestmark = pytest.mark.slow
-
 # Run as a script, so that Ray sends its job function by value and the test can kill it mid-sweep.
 SCRIPT = textwrap.dedent(
     """
@@ -85,12 +83,13 @@ def kill_then_resume(tmp_path: Path, args: list[str], env: dict[str, str] | None
         time.sleep(0.05)
     os.killpg(running.pid, signal.SIGKILL)
     running.wait()
-    time.sleep(4.0)  # longer than a job: a task the cluster has not yet dropped has written its result by now
     before = finished(tmp_path)
     assert 2 <= len(before) < 6
     counts = executions(tmp_path)
     record = run_script(tmp_path, "--jobs", "6", "--sleep", "0.1", *args, env=env)
-    assert set(record["ran"]) == {f"tiny/{i}" for i in range(6)} - before
+    # A task the cluster had not yet dropped may still write its result after the kill: the re-run
+    # then skips it too. What must hold: nothing finished before the kill runs again, the rest does.
+    assert set(record["ran"]).isdisjoint(before) and len(record["ran"]) <= 6 - len(before)
     assert sorted(record["results"]) == [f"tiny/{i}" for i in range(6)]
     after = executions(tmp_path)
     for key in before:
@@ -111,6 +110,7 @@ def check_outcome(record: dict, tmp_path: Path) -> None:
     assert "ValueError: job 3" in (tmp_path / "sweep/results/tiny/3.failed.txt").read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["process", "ray"])
 def test_sweep_writes_each_result_and_reports_a_failure_without_stopping(tmp_path, backend: str) -> None:
     record = run_script(tmp_path, "--fail", "3", "--backend", backend)
@@ -122,11 +122,13 @@ def test_sweep_writes_each_result_and_reports_a_failure_without_stopping(tmp_pat
     assert not (tmp_path / "sweep/results/tiny/3.failed.txt").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["process", "ray"])
 def test_a_killed_sweep_resumes_with_only_the_missing_jobs(tmp_path, backend: str) -> None:
     kill_then_resume(tmp_path, ["--backend", backend])
 
 
+@pytest.mark.slow
 def test_a_job_whose_ray_worker_dies_is_reported_and_the_others_finish(tmp_path) -> None:
     record = run_script(tmp_path, "--die", "2", "--backend", "ray")
     assert sorted(record["results"]) == ["tiny/0", "tiny/1", "tiny/3", "tiny/4"]
@@ -136,6 +138,7 @@ def test_a_job_whose_ray_worker_dies_is_reported_and_the_others_finish(tmp_path)
     assert again["ran"] == ["tiny/2"] and sorted(again["results"]) == [f"tiny/{i}" for i in range(5)]
 
 
+@pytest.mark.slow
 def test_a_ray_cluster_joined_by_address_runs_the_sweep_and_resumes_it() -> None:
     # Ray's socket paths must stay short: a directory directly under /tmp, not pytest's deep tmp_path.
     with tempfile.TemporaryDirectory(prefix="ray", dir="/tmp") as directory:
@@ -155,6 +158,10 @@ def test_sweep_in_process_and_its_errors(tmp_path) -> None:
     sweep = run_sweep(pow, jobs, tmp_path, workers=2, backend="process", progress=False)
     assert sweep.results == {"pow/0": 0, "pow/1": 1, "pow/2": 8} and sweep.failures == {}
     assert run_sweep(pow, jobs, tmp_path, backend="process", progress=False).ran == []
+    # A lost result is the only job run again; the others are read back from disk.
+    result_path(tmp_path, "pow/1").unlink()
+    again = run_sweep(pow, jobs, tmp_path, backend="process", progress=False)
+    assert again.ran == ["pow/1"] and again.results == sweep.results
     with pytest.raises(ValueError, match="unique; repeated: pow/0"):
         run_sweep(pow, [jobs[0], jobs[0]], tmp_path, progress=False)
     with pytest.raises(ValueError, match=r"relative paths inside the results directory: '\.\./x'"):

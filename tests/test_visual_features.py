@@ -109,6 +109,35 @@ def test_codes_equal_a_numpy_sliding_window(model, goal_views) -> None:
     np.testing.assert_allclose(model.codes(image)[0], np.stack(pooled, axis=1), rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("granularity", ["cell", "filter"])
+def test_features_and_deep_nrb_equal_the_radial_basis_formula(model, exploration, goal_views, granularity) -> None:
+    # φ_{j,f,c} = exp(−(h_{f,c}(s) − h_{f,c}(v_j))² / 2σ_f²) per cell, or with ‖h_f(s) − h_f(v_j)‖ per
+    # filter; DeepNRB = max_j of the mean of φ_j; written out in loops from the codes and σ.
+    fitted = (
+        model
+        if granularity == "cell"
+        else DeepNRBFeatures(granularity="filter", epochs=50).fit(exploration, goal_views)
+    )
+    images = exploration[::40]
+    codes, goal = fitted.codes(images), fitted.goal_codes
+    expected_phi = np.empty((len(images), *goal.shape) if granularity == "cell" else (len(images), *goal.shape[:2]))
+    for n in range(len(images)):
+        for j in range(len(goal)):
+            for f in range(goal.shape[1]):
+                if granularity == "cell":
+                    for c in range(goal.shape[2]):
+                        d = codes[n, f, c] - goal[j, f, c]
+                        expected_phi[n, j, f, c] = np.exp(-(d**2) / (2 * fitted.sigma[f] ** 2))
+                else:
+                    d = np.sqrt(((codes[n, f] - goal[j, f]) ** 2).sum())
+                    expected_phi[n, j, f] = np.exp(-(d**2) / (2 * fitted.sigma[f] ** 2))
+    features, nrb = fitted.features_and_nrb(images)
+    np.testing.assert_allclose(features, expected_phi.reshape(len(images), -1), rtol=1e-5, atol=1e-7)
+    expected_nrb = expected_phi.reshape(len(images), len(goal), -1).mean(axis=2).max(axis=1)
+    np.testing.assert_allclose(nrb, expected_nrb, rtol=1e-6)
+    assert 0.0 < nrb.min() < 0.99  # views away from home: the test is not of ones
+
+
 def test_features_shape_range_and_nrb_of_goal_views(model, goal_views) -> None:
     features, nrb = model.features_and_nrb(goal_views)
     assert features.shape == (5, 5 * 9 * 12) and model.n_features == 540

@@ -7,11 +7,12 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
-from envs.arena import make_arena
-from envs.diff_drive import DiffDriveRobot
-from envs.oracle import circle_hits_rects, geodesic_field, interior_rects
-from envs.reflex import Reflex, clearance, obstacle_bearing
-from envs.visual_homing import VisualHomingEnv, shows_home_poster
+from envs.actions import FORWARD
+from envs.homing.arena import make_arena
+from envs.homing.diff_drive import DiffDriveRobot
+from envs.homing.oracle import circle_hits_rects, geodesic_field, interior_rects
+from envs.homing.reflex import Reflex, clearance, obstacle_bearing
+from envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 
@@ -82,6 +83,23 @@ def test_oracle_path_reaches_home_in_oracle_steps(layout: str, tolerance: float 
         if tolerance is not None:
             error = (info["pose"][2] - world.unwrapped.spec_arena.home[2] + np.pi) % (2 * np.pi) - np.pi
             assert abs(np.rad2deg(error)) <= tolerance
+    world.close()
+
+
+def test_rewards_along_the_oracle_path_are_the_sum_of_their_terms() -> None:
+    # step −0.01, turn −0.02 more, progress 0.5 per metre of geodesic distance, goal 3 at arrival:
+    # numbers unlike the defaults, so that every term is seen on its own.
+    rewards = dict(step_reward=-0.01, turn_reward=-0.02, progress_reward=0.5, goal_reward=3.0, bump_reward=-0.7)
+    world = gym.make("VisualHoming-v0", **rewards, **NOISE_FREE)
+    _, info = world.reset(seed=1)
+    distance = world.unwrapped.geodesic(info["pose"][:2])
+    for action in world.unwrapped.oracle_actions:
+        _, reward, terminated, _, info = world.step(action)
+        now = world.unwrapped.geodesic(info["pose"][:2])
+        expected = -0.01 + (-0.02 if action != FORWARD else 0.0) + 0.5 * (distance - now) + (3.0 if terminated else 0.0)
+        assert reward == pytest.approx(expected, abs=1e-9), action
+        distance = now
+    assert terminated and info["is_success"]
     world.close()
 
 

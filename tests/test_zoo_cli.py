@@ -8,6 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
+import gymnasium as gym
 import local_servers
 import optuna
 import pytest
@@ -207,3 +208,16 @@ def test_unknown_command_and_debug_tracebacks(tmp_path) -> None:
         env={**os.environ, "SB3_SELFREFLECT_DEBUG": "1"},
     )  # fmt: skip
     assert debug.returncode == 2 and "Traceback" in debug.stderr
+
+
+def test_the_sampler_searches_the_defaults_space_and_builds_a_model() -> None:
+    from sb3_selfreflect import SelfReflectAC
+    from sb3_selfreflect.experiments.zoo import sample_selfreflect_ac_params
+
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(5):
+        params = sample_selfreflect_ac_params(study.ask(), n_actions=4, n_envs=1, additional_args={})
+        assert {"trace_mode", "beta_rule", "actor_learning_rate"}.isdisjoint(params)
+        assert 0.8 < params["gamma"] < 1.0 and params["policy_kwargs"]["net_arch"] in ([], [64, 64], [256, 256])
+        model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0"), **params)
+        assert model.kappa == params["kappa"] and model.trace_mode == "accumulating"

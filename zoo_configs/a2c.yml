@@ -5,7 +5,7 @@ SonarCar-v0:
     map: random
     wall_mode: block
   # The last 4 observations: a car pressed against a wall sees the same one again and again, which
-  # one observation cannot tell (held-out maps, 10 seeds: 9 at >= 90 % against 7; docs/BENCHMARKS.md).
+  # one observation cannot tell (held-out maps, 10 seeds: 9 at >= 90 % against 7; docs/history/BENCHMARKS.md).
   frame_stack: 4
   n_envs: 8
   n_timesteps: !!float 5e4

@@ -14,7 +14,7 @@ SonarCar-v0:
 
 # A new random U-trap every episode (SonarCarUTrap-v0 blocks at walls): where a memory should pay.
 # The article's approach shaping divided by 10 (+0.1 closer, -0.2 otherwise; walls -5, target +10):
-# held-out U-trap success median 0.75 over 5 seeds against 0.25 with the article's (docs/BENCHMARKS.md).
+# held-out U-trap success median 0.75 over 5 seeds against 0.25 with the article's (docs/history/BENCHMARKS.md).
 SonarCarUTrap-v0:
   env_kwargs:
     approach_reward: 0.1

@@ -21,7 +21,7 @@ from stable_baselines3.common.monitor import Monitor
 from tqdm import tqdm
 
 import envs  # noqa: F401  (registers VisualHoming-v0)
-from envs.visual_homing import VisualHomingEnv
+from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.experiments.report import format_table, stage_summary
@@ -66,7 +66,7 @@ def protocol_hyperparameters(training_episodes: int) -> dict[str, Any]:
     The protocol's SelfReflectAC beside its constructor's defaults (and beneath the paper's
     configuration when that is asked for): :data:`SELFREFLECT_PRESET`, and ε reaching its final
     value by the last training episode (SB3's step schedule did not, on half the seeds: cool-down
-    success IQM 0.83 against 0.63 over 10 seeds in the open arena, docs/BENCHMARKS.md).
+    success IQM 0.83 against 0.63 over 10 seeds in the open arena, docs/history/BENCHMARKS.md).
 
     :param training_episodes: episodes of learning
     :return: keyword arguments of :class:`SelfReflectAC`
@@ -124,7 +124,7 @@ class ProtocolConfig:
     :param paper_configuration: SelfReflectAC in the paper's configuration
         (:func:`paper_hyperparameters`, sigmoid critic, shifted reward); ``False`` (default): with the
         constructor's defaults, which take the paper's reward mix as it is (behind the barrier the
-        paper's configuration never learned: ``docs/BENCHMARKS.md``)
+        paper's configuration never learned: ``docs/history/BENCHMARKS.md``)
     :param actor_step: in the paper's configuration, SelfReflectAC's ``actor_learning_rate`` is
         ``actor_step`` / mean ‖F‖² of the exploration images (unless ``algo_kwargs`` sets it): the
         same effective step as ``actor_learning_rate=50`` on one-hot features

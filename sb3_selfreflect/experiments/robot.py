@@ -17,9 +17,9 @@ import numpy as np
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
 from envs.actions import exploration_action
-from envs.nxt_link import NXTLink
-from envs.nxt_robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
-from envs.reflex import Reflex
+from envs.homing.reflex import Reflex
+from envs.nxt.link import NXTLink
+from envs.nxt.robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
 from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback

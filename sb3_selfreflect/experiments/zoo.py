@@ -14,6 +14,8 @@ import envs  # noqa: F401  (registers the environment ids)
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
 ALGO_ID = "selfreflect_ac"
+# The sampler's hidden layers, by name (Optuna's categorical choices must be plain values).
+NET_ARCHS: dict[str, list[int]] = {"none": [], "small": [64, 64], "medium": [256, 256]}
 # Keys of an rl-zoo3 YAML entry that are not hyperparameters of the algorithm.
 ZOO_KEYS = frozenset(
     {
@@ -36,7 +38,11 @@ def sample_selfreflect_ac_params(
     trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
 ) -> dict[str, Any]:
     """
-    Optuna sampler of SelfReflectAC's hyperparameters (rl-zoo3's sampler signature).
+    Optuna sampler of SelfReflectAC's hyperparameters (rl-zoo3's sampler signature), around the
+    constructor's defaults: accumulating traces cut on exploration, the l2 overshoot bound, one
+    step size (the unit head's critic learns nothing, so the actor's is the one that acts). The
+    paper's configuration (conjugate traces, β rules, a separate actor step) is not searched:
+    ``docs/ALGORITHM.md`` measured it.
 
     :param trial: the trial
     :param n_actions: unused
@@ -45,14 +51,13 @@ def sample_selfreflect_ac_params(
     :return: hyperparameters for the constructor
     """
     sampled: dict[str, Any] = {
-        "learning_rate": trial.suggest_float("learning_rate", 0.01, 2.0, log=True),
-        "actor_learning_rate": trial.suggest_float("actor_learning_rate", 0.01, 200.0, log=True),
-        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.01, 0.2, log=True),
-        "trace_mode": trial.suggest_categorical("trace_mode", ["conjugate", "accumulating"]),
-        "beta_rule": trial.suggest_categorical("beta_rule", ["PR", "FR", "HS"]),
+        "learning_rate": trial.suggest_float("learning_rate", 0.05, 2.0, log=True),
+        "kappa": trial.suggest_float("kappa", 1.0, 32.0, log=True),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.003, 0.2, log=True),
         "trace_lambda": trial.suggest_float("trace_lambda", 0.0, 0.99),
-        "lambda_max": trial.suggest_float("lambda_max", 0.3, 1.0),
-        "exploration_initial_eps": trial.suggest_float("exploration_initial_eps", 0.0, 0.5),
+        "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 0.8),
+        "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
+        "net_arch": trial.suggest_categorical("net_arch", ["none", "small", "medium"]),
     }
     trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
     return convert_selfreflect_ac_params(sampled)
@@ -67,6 +72,8 @@ def convert_selfreflect_ac_params(sampled_params: dict[str, Any]) -> dict[str, A
     """
     params = dict(sampled_params)
     params["gamma"] = 1 - params.pop("one_minus_gamma")
+    if "net_arch" in params:
+        params["policy_kwargs"] = dict(net_arch=NET_ARCHS[params.pop("net_arch")])
     return params
 
 

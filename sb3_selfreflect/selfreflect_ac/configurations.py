@@ -28,7 +28,6 @@ PAPER_HYPERPARAMETERS: dict[str, Any] = dict(
     cut_traces_on_exploration=False,
     scale_rewards=False,
     kappa=None,
-    overshoot_bound="obgd",
     exploration_initial_eps=0.3,
 )
 

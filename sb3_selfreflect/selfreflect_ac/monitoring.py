@@ -22,8 +22,6 @@ HYPERPARAMETERS = (
     "lambda_max",
     "cut_traces_on_exploration",
     "kappa",
-    "overshoot_bound",
-    "actor_update",
     "rho",
     "exploration_initial_eps",
     "exploration_final_eps",

@@ -15,8 +15,8 @@ CriticActivation = Literal["sigmoid", "linear"]
 CRITIC_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
 ActorActivation = Literal["sigmoid", "linear"]
 ACTOR_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
-CriticHead = Literal["weighted", "winner", "unit"]
-CRITIC_HEADS: tuple[str, ...] = ("weighted", "winner", "unit")
+CriticHead = Literal["weighted", "unit"]
+CRITIC_HEADS: tuple[str, ...] = ("weighted", "unit")
 
 
 class BlendedPolicy(BasePolicy):
@@ -48,14 +48,10 @@ class BlendedPolicy(BasePolicy):
     :param critic_activation: ``"sigmoid"`` (the paper: V in (0, 1)) or ``"linear"`` (V = Σ_i Q(i) w(i),
         for returns outside (0, 1))
     :param critic_head: ``"weighted"``: the critic reads every unit, Σ_i Q(i) w(i) (the paper);
-        ``"winner"``: winner takes all in the critic too, it reads the unit of the action taken
-        (the greedy one, the winner, when no action is given), Q(a) w(a); ``"unit"``: as ``"winner"``
-        with one weight fixed at ``critic_init``, V = w Q(a) (+ b): the actor layer holds the action
-        values and the critic learns its bias b only, if it has one (a learned w multiplies every
-        value: learned, it collapsed to 0 or diverged, ``docs/ALGORITHM.md``)
-    :param critic_bias: give the critic unit a bias b (V = σ(Σ_i Q(i) w(i) + b) or Σ_i Q(i) w(i) + b);
-        off by default: a learned b is shared by every state and erases the optimism of unvisited ones
-        (CliffWalking 1/3 seeds with it, 3/3 without: ``docs/BENCHMARKS.md``)
+        ``"unit"``: winner takes all in the critic too, it reads the unit of the action taken (the
+        greedy one, the winner, when no action is given) with one weight fixed at ``critic_init``,
+        V = w Q(a): the actor layer holds the action values and the critic learns nothing (a
+        learned w multiplies every value: learned, it collapsed to 0 or diverged, ``docs/ALGORITHM.md``)
     :param normalize_features: standardise the features F by their running mean and variance
         (updated by the algorithm through :meth:`q_values`) before the actor layer (the paper: no)
     :param actor_init_std: standard deviation of the normal initial actor weights
@@ -76,7 +72,6 @@ class BlendedPolicy(BasePolicy):
         actor_activation: ActorActivation = "linear",
         critic_activation: CriticActivation = "linear",
         critic_head: CriticHead = "unit",
-        critic_bias: bool = False,
         normalize_features: bool = True,
         actor_init_std: float = 0.01,
         critic_init: float = 1.0,
@@ -113,7 +108,6 @@ class BlendedPolicy(BasePolicy):
         self.actor_activation = actor_activation
         self.critic_activation = critic_activation
         self.critic_head = critic_head
-        self.critic_bias = critic_bias
         self.normalize_features = normalize_features
         self.actor_init_std = actor_init_std
         self.critic_init = critic_init
@@ -126,7 +120,7 @@ class BlendedPolicy(BasePolicy):
         squash = [nn.Sigmoid()] if actor_activation == "sigmoid" else []
         self.actor_net = nn.Sequential(*layers, *squash)
         critic_inputs = 1 if critic_head == "unit" else self.n_actions
-        self.critic_net = nn.Linear(critic_inputs, 1, bias=critic_bias)
+        self.critic_net = nn.Linear(critic_inputs, 1, bias=False)
         if critic_head == "unit":
             self.critic_net.weight.requires_grad_(False)
         self._init_weights()
@@ -150,7 +144,6 @@ class BlendedPolicy(BasePolicy):
             actor_activation=self.actor_activation,
             critic_activation=self.critic_activation,
             critic_head=self.critic_head,
-            critic_bias=self.critic_bias,
             normalize_features=self.normalize_features,
             actor_init_std=self.actor_init_std,
             critic_init=self.critic_init,
@@ -160,7 +153,7 @@ class BlendedPolicy(BasePolicy):
         return data
 
     def critic_parameters(self) -> list[nn.Parameter]:
-        """:return: the critic's learned parameters w (not with the ``"unit"`` head) and its bias, if any"""
+        """:return: the critic's learned parameters w (none with the ``"unit"`` head)"""
         return [param for param in self.critic_net.parameters() if param.requires_grad]
 
     def actor_parameters(self) -> list[nn.Parameter]:
@@ -189,15 +182,12 @@ class BlendedPolicy(BasePolicy):
     def value_from_q(self, q_values: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
         """
         :param q_values: actor layer outputs, shape (batch, n_actions)
-        :param actions: the actions taken, shape (batch,), for the ``"winner"`` head (default: the greedy ones)
+        :param actions: the actions taken, shape (batch,), for the ``"unit"`` head (default: the greedy ones)
         :return: the critic's V, shape (batch,)
         """
-        if self.critic_head != "weighted":
+        if self.critic_head == "unit":
             chosen = self.winners(q_values) if actions is None else actions
-            if self.critic_head == "unit":
-                q_values = q_values.gather(1, chosen.unsqueeze(1))
-            else:
-                q_values = q_values * nn.functional.one_hot(chosen, self.n_actions).to(q_values)
+            q_values = q_values.gather(1, chosen.unsqueeze(1))
         z = self.critic_net(q_values).squeeze(-1)
         return th.sigmoid(z) if self.critic_activation == "sigmoid" else z
 

@@ -34,8 +34,6 @@ class PaperRule:
     :param history_window: compare with the last N episodes only (the paper's proposed fix: an
         early very long episode no longer shields later bad ones); ``None``: all past episodes
     :param rewind_needs_success: rewind only once a past episode has succeeded
-    :param success_window: with ``rewind_needs_success``, the success must be among the last N
-        episodes (``None``: any past episode)
     :param max_consecutive_rewinds: at most this many rewinds in a row (``None``: no limit)
     """
 
@@ -43,7 +41,6 @@ class PaperRule:
     reflect_after: int = 0
     history_window: int | None = None
     rewind_needs_success: bool = True
-    success_window: int | None = None
     max_consecutive_rewinds: int | None = 1
 
     def __post_init__(self) -> None:
@@ -52,8 +49,6 @@ class PaperRule:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")
         if self.history_window is not None and self.history_window < 2:
             raise ValueError(f"history_window={self.history_window!r} must be >= 2 (or None for all episodes)")
-        if self.success_window is not None and self.success_window < 1:
-            raise ValueError(f"success_window={self.success_window!r} must be >= 1 (or None for all episodes)")
         if self.max_consecutive_rewinds is not None and self.max_consecutive_rewinds < 1:
             raise ValueError(f"max_consecutive_rewinds={self.max_consecutive_rewinds!r} must be >= 1 (or None)")
 
@@ -62,7 +57,7 @@ class PaperRule:
         lengths = sorted(e.length for e in compared)
         may_rewind = (
             len(past) >= self.rewind_after
-            and (not self.rewind_needs_success or any(e.success for e in self._window(past)))
+            and (not self.rewind_needs_success or any(e.success for e in past))
             and (self.max_consecutive_rewinds is None or self._trailing_rewinds(past) < self.max_consecutive_rewinds)
         )
         if not episode.success:
@@ -72,9 +67,6 @@ class PaperRule:
         if may_rewind and lengths and episode.length >= lengths[-1]:
             return "rewind"
         return None
-
-    def _window(self, past: Sequence[EpisodeRecord]) -> Sequence[EpisodeRecord]:
-        return past if self.success_window is None else past[-self.success_window :]
 
     @staticmethod
     def _trailing_rewinds(past: Sequence[EpisodeRecord]) -> int:
@@ -97,8 +89,6 @@ class SelfReflectionCallback(BaseCallback):
     :param reflect_after: no reflection in the first N episodes (see :class:`PaperRule`); ignored
         with ``decision_fn``
     :param history_window: compare with the last N episodes only; ignored with ``decision_fn``
-    :param success_window: rewind only when one of the last N episodes succeeded (see
-        :class:`PaperRule`); ignored with ``decision_fn``
     :param decision_fn: your own rule, ``fn(episode, past_episodes) -> "reflect" | "rewind" | None``
         (default: :class:`PaperRule`)
     :param allow_reflect: carry out reflect decisions (``False``: the rewind-only ablation)
@@ -118,7 +108,6 @@ class SelfReflectionCallback(BaseCallback):
         rewind_after: int = 5,
         reflect_after: int = 0,
         history_window: int | None = None,
-        success_window: int | None = None,
         decision_fn: DecisionFn | None = None,
         allow_reflect: bool = True,
         allow_rewind: bool = True,
@@ -134,7 +123,6 @@ class SelfReflectionCallback(BaseCallback):
                 rewind_after=rewind_after,
                 reflect_after=reflect_after,
                 history_window=history_window,
-                success_window=success_window,
             )
             if decision_fn is None
             else decision_fn

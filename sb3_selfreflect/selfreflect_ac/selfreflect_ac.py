@@ -20,13 +20,9 @@ from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.common.normalization import RewardScaler
 from sb3_selfreflect.common.schedules import as_schedule
 from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy
-from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, LambdaDenominator, TraceMode
+from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, TraceMode
 
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
-ActorUpdate = Literal["winner", "all"]
-ACTOR_UPDATES: tuple[str, ...] = ("winner", "all")
-OvershootBound = Literal["l2", "obgd", "proportional", "nlms"]
-OVERSHOOT_BOUNDS: tuple[str, ...] = ("l2", "obgd", "proportional", "nlms")
 
 
 class Transition(NamedTuple):
@@ -68,58 +64,35 @@ class SelfReflectAC(BaseAlgorithm):
     episode add up to its learning traces L_w, L_θ, which :meth:`reflect` re-applies and
     :meth:`rewind` undoes between episodes (eq. 17, 18); :class:`SelfReflectionCallback` decides which.
 
-    The defaults are the configuration that learns on gymnasium's discrete tasks without tuning: the
-    actor layer holds linear action values Q(i) behind two hidden layers, the critic unit reads the
-    winner with a fixed weight (V = Q(a)), traces are accumulating and cut when exploration leaves
-    the winner (Watkins's Q(λ)), rewards are scaled down by the spread of the return when it
-    exceeds 1, and the step is bounded so that no update overshoots. The paper's method exactly
-    (sigmoid units, a sigmoid critic over all of them, conjugate traces) is
-    ``SelfReflectAC("BlendedPolicy", env, **paper_hyperparameters())``; ``docs/ALGORITHM.md`` has both
-    and the measurements that chose the defaults.
+    The defaults are Watkins's Q(λ) in the blended network: linear action values Q(i) behind two
+    hidden layers, a critic unit that reads the winner with a fixed weight (V = Q(a)), accumulating
+    traces cut when exploration leaves the winner, rewards scaled down by the spread of the return,
+    and a bounded step. The paper's configuration (sigmoid units, a sigmoid critic over all of
+    them, conjugate traces) is ``SelfReflectAC("BlendedPolicy", env, **paper_hyperparameters())``.
+    ``docs/ALGORITHM.md`` has both and the measurements behind them.
 
     :param policy: the policy: ``"BlendedPolicy"`` or a :class:`BlendedPolicy` subclass
     :param env: the environment (one: the traces are per episode, so ``n_envs`` must be 1)
     :param learning_rate: critic step size α_w (and the actor's, by default): a number, a schedule,
         or ``"lin_<x>"``; under the overshoot bound (``kappa``) it is an upper bound of the step
-    :param actor_learning_rate: actor step size α_θ (default: ``learning_rate``). The paper's
-        configuration takes ~100× the critic's, because there ∂V/∂θ carries the extra factor
-        w(i) Q(i)(1 − Q(i)) ≈ 1/4 twice over (see ``docs/ALGORITHM.md``)
+    :param actor_learning_rate: actor step size α_θ (default: ``learning_rate``; the paper's
+        configuration takes ~100× the critic's, ``docs/ALGORITHM.md``)
     :param gamma: discount factor γ
-    :param trace_lambda: λ of the critic's accumulating trace (and the actor's, by default)
-    :param actor_trace_lambda: λ' of the actor's accumulating trace (default: ``trace_lambda``)
+    :param trace_lambda: λ of both accumulating traces
     :param trace_mode: ``"conjugate"`` (λ_t from a conjugate-gradient β_t, eq. 7, 11, 12) or
         ``"accumulating"`` (fixed λ, eq. 15, 16)
     :param beta_rule: conjugate β: ``"PR"`` (Polak–Ribière, clipped at 0), ``"FR"``, ``"HS"``
     :param lambda_max: upper bound of the conjugate λ_t
-    :param lambda_denominator: conjugate λ_t = β_t / (γ|δ_t|) with ``"abs"``, or the paper's
-        β_t / (γ δ_t) with ``"signed"`` (eq. 12 writes γλ_t = β_t / Err_t)
-    :param actor_update: ``"winner"``: the actor learns on the unit of the action taken only (its
-        gradient enters the actor trace through Q(a_t) alone); ``"all"``: through every unit
     :param rho: regulariser ρ of reflect (θ ← ρθ + L) and rewind (θ ← (θ − L)/ρ)
     :param cut_traces_on_exploration: zero both eligibility traces when an exploratory action differs
-        from the winner (Watkins's Q(λ)): with the heads that read the winner (``"unit"``, ``"winner"``)
-        V(s') is the winner's value, a greedy target, and the traces of the actions before an
-        exploratory one must not take its TD errors (without the cut, Q(λ) diverges even on a table:
-        ``docs/ALGORITHM.md``)
+        from the winner (Watkins's Q(λ): with the ``"unit"`` head the TD target is greedy)
     :param scale_rewards: learn from rewards divided by the running standard deviation of the
         discounted return when it exceeds 1 (streaming deep RL's reward scaling, only ever
-        downward: CliffWalking's −100 becomes an error of order one, while a sparse goal's first
-        reward, met when that spread is still ~1/√steps, is not blown up); the episode returns
-        reported stay the environment's
-    :param kappa: overshoot bound κ of the step (streaming deep RL's ObGD, see
-        ``overshoot_bound``), so that one update cannot overshoot whatever the scale of the
+        downward); the episode returns reported stay the environment's
+    :param kappa: overshoot bound κ of both groups' steps, α / max(1, α κ ‖e‖₂ ‖∇V(s_t)‖₂), so
+        that the first-order change of V(s) by one group's update is at most |δ|/κ for every state
+        whose gradient is no larger than that of s_t (Cauchy–Schwarz), whatever the scale of the
         features; ``None``: the plain step α
-    :param actor_kappa: κ of the actor's step (default: ``kappa``)
-    :param overshoot_bound: how ``kappa`` bounds the step. ``"l2"``: α / max(1, α κ ‖e‖₂ ‖∇V(s_t)‖₂),
-        so that the first-order change of V(s) is at most |δ|/κ for every state whose gradient is
-        no larger than that of s_t (Cauchy–Schwarz); ``"obgd"``: α / max(1, α κ max(|δ|, 1) ‖e‖₁),
-        streaming deep RL's, under which an update no longer grows with |δ| once |δ| > 1 (linear
-        action values on unscaled CartPole rewards diverge with it: the terminal error −V is applied
-        as a step of 1/κ while the small positive ones grow V); ``"proportional"``: α / max(1, α κ ‖e‖₁),
-        V(s) moves by at most |δ|/κ for gradients of size ≤ 1 in every parameter (with hidden
-        layers ‖e‖₁ sums over ~10⁴ parameters and the step is far below that); ``"nlms"``:
-        α / max(1, α κ |e·∇V(s_t)|), normalised LMS: the change of V(s_t) alone is at most |δ|/κ
-        (unstable when e is nearly orthogonal to ∇V(s_t))
     :param exploration_fraction: fraction of training over which ε decays
     :param exploration_episodes: decay ε over this many episodes instead (a run stopped after N
         episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
@@ -154,18 +127,13 @@ class SelfReflectAC(BaseAlgorithm):
         actor_learning_rate: float | str | Schedule | None = None,
         gamma: float = 0.99,
         trace_lambda: float = 0.8,
-        actor_trace_lambda: float | None = None,
         trace_mode: TraceMode = "accumulating",
         beta_rule: BetaRule = "PR",
         lambda_max: float = 0.9,
-        lambda_denominator: LambdaDenominator = "abs",
-        actor_update: ActorUpdate = "winner",
         rho: float = 1.0,
         cut_traces_on_exploration: bool = True,
         scale_rewards: bool = True,
         kappa: float | None = 2.0,
-        actor_kappa: float | None = None,
-        overshoot_bound: OvershootBound = "l2",
         exploration_fraction: float = 0.5,
         exploration_episodes: int | None = None,
         exploration_initial_eps: float = 1.0,
@@ -206,18 +174,13 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_learning_rate = actor_learning_rate
         self.gamma = gamma
         self.trace_lambda = trace_lambda
-        self.actor_trace_lambda = actor_trace_lambda
         self.trace_mode = trace_mode
         self.beta_rule = beta_rule
         self.lambda_max = lambda_max
-        self.lambda_denominator = lambda_denominator
-        self.actor_update = actor_update
         self.rho = rho
         self.cut_traces_on_exploration = cut_traces_on_exploration
         self.scale_rewards = scale_rewards
         self.kappa = kappa
-        self.actor_kappa = actor_kappa
-        self.overshoot_bound = overshoot_bound
         self.exploration_fraction = exploration_fraction
         self.exploration_episodes = exploration_episodes
         self.exploration_initial_eps = exploration_initial_eps
@@ -253,21 +216,13 @@ class SelfReflectAC(BaseAlgorithm):
             "exploration_initial_eps": self.exploration_initial_eps,
             "exploration_final_eps": self.exploration_final_eps,
         }
-        if self.actor_trace_lambda is not None:
-            checks["actor_trace_lambda"] = self.actor_trace_lambda
         for name, value in checks.items():
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name}={value!r} is out of range: it must lie in [0, 1]")
-        if self.actor_update not in ACTOR_UPDATES:
-            raise ValueError(f"actor_update={self.actor_update!r} is unknown; expected one of {ACTOR_UPDATES}")
         if not self.rho > 0:
             raise ValueError(f"rho={self.rho!r} must be > 0 (rewind divides by it)")
-        for name in ("kappa", "actor_kappa"):
-            value = getattr(self, name)
-            if value is not None and not value > 0:
-                raise ValueError(f"{name}={value!r} must be > 0 (or None: no overshoot bound)")
-        if self.overshoot_bound not in OVERSHOOT_BOUNDS:
-            raise ValueError(f"overshoot_bound={self.overshoot_bound!r} is unknown; expected one of {OVERSHOOT_BOUNDS}")
+        if self.kappa is not None and not self.kappa > 0:
+            raise ValueError(f"kappa={self.kappa!r} must be > 0 (or None: no overshoot bound)")
         if self.exploration_episodes is not None and not (
             isinstance(self.exploration_episodes, int) and self.exploration_episodes >= 1
         ):
@@ -293,10 +248,9 @@ class SelfReflectAC(BaseAlgorithm):
         self._actor_params = self.policy.actor_parameters()
         n_critic = sum(p.numel() for p in self._critic_params)
         n_actor = sum(p.numel() for p in self._actor_params)
-        actor_lambda = self.trace_lambda if self.actor_trace_lambda is None else self.actor_trace_lambda
-        options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device, self.lambda_denominator)
+        options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device)
         self.critic_trace = EligibilityTrace(n_critic, self.gamma, self.trace_lambda, *options)
-        self.actor_trace = EligibilityTrace(n_actor, self.gamma, actor_lambda, *options)
+        self.actor_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
 
@@ -472,9 +426,10 @@ class SelfReflectAC(BaseAlgorithm):
     def _value_and_gradients(self, q_values: th.Tensor, action: int) -> tuple[float, th.Tensor, th.Tensor]:
         """V(s) with the critic reading ``action``, and ∇V(s) for both parameter groups (one backward pass)."""
         taken = th.tensor([action], device=q_values.device)
-        if self.actor_update == "winner" and self.policy.critic_head == "weighted":
-            # Same forward values, but the gradient reaches θ through the winning unit only (the
-            # other heads read that unit alone already).
+        if self.policy.critic_head == "weighted":
+            # Same forward values, but the gradient reaches θ through the unit of the action taken
+            # only (the paper: "learning can occur on the winning action only"; the unit head reads
+            # that unit alone already).
             mask = nn.functional.one_hot(taken, self.policy.n_actions).to(q_values)
             q_values = q_values.detach() + mask * (q_values - q_values.detach())
         value = self.policy.value_from_q(q_values, taken)[0]
@@ -487,13 +442,13 @@ class SelfReflectAC(BaseAlgorithm):
         Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, added to the learning traces and, if
         ``apply``, to the parameters at once.
         """
-        (critic_alpha, critic_kappa), (actor_alpha, actor_kappa) = self._step_sizes()
+        critic_alpha, actor_alpha = self._step_sizes()
         self._update_group(
-            self.critic_trace, critic_gradient, critic_alpha, critic_kappa,
+            self.critic_trace, critic_gradient, critic_alpha,
             self._critic_params, self.critic_learning_trace, td_error, apply,
         )  # fmt: skip
         self._update_group(
-            self.actor_trace, actor_gradient, actor_alpha, actor_kappa,
+            self.actor_trace, actor_gradient, actor_alpha,
             self._actor_params, self.actor_learning_trace, td_error, apply,
         )  # fmt: skip
         self._n_updates += 1
@@ -507,18 +462,16 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
 
-    def _step_sizes(self) -> tuple[tuple[float, float | None], tuple[float, float | None]]:
-        """:return: (α, κ) of the critic and of the actor at this point of training"""
+    def _step_sizes(self) -> tuple[float, float]:
+        """:return: α of the critic and of the actor at this point of training"""
         progress = self._current_progress_remaining
-        actor_kappa = self.kappa if self.actor_kappa is None else self.actor_kappa
-        return (self.lr_schedule(progress), self.kappa), (self.actor_lr_schedule(progress), actor_kappa)
+        return self.lr_schedule(progress), self.actor_lr_schedule(progress)
 
     def _update_group(
         self,
         trace: EligibilityTrace,
         gradient: th.Tensor,
         alpha: float,
-        kappa: float | None,
         params: list[nn.Parameter],
         learning_trace: th.Tensor,
         td_error: float,
@@ -528,26 +481,16 @@ class SelfReflectAC(BaseAlgorithm):
         if not params:  # the unit head's critic: nothing to learn, and no time spent on it
             return
         e = trace.step(gradient, td_error)
-        step = (self._bounded(alpha, kappa, td_error, e, gradient) * td_error) * e
+        step = (self._bounded(alpha, e, gradient) * td_error) * e
         if apply:
             self._add_to(params, step)
         learning_trace += step
 
-    def _bounded(
-        self, alpha: float, kappa: float | None, td_error: float, trace: th.Tensor, gradient: th.Tensor
-    ) -> float:
-        """
-        The step size α, shrunk so that α κ ‖e‖₂ ‖∇V(s_t)‖₂ (l2), α κ max(|δ|, 1) ‖e‖₁ (ObGD),
-        α κ ‖e‖₁ (proportional) or α κ |e·∇V(s_t)| (NLMS) stays ≤ 1.
-        """
-        if kappa is None:
+    def _bounded(self, alpha: float, trace: th.Tensor, gradient: th.Tensor) -> float:
+        """The step size α, shrunk so that α κ ‖e‖₂ ‖∇V(s_t)‖₂ stays ≤ 1 (no bound with ``kappa=None``)."""
+        if self.kappa is None:
             return alpha
-        if self.overshoot_bound == "nlms":
-            return alpha / max(1.0, alpha * kappa * abs(float(trace.dot(gradient))))
-        if self.overshoot_bound == "l2":
-            return alpha / max(1.0, alpha * kappa * float(trace.norm() * gradient.norm()))
-        spread = max(abs(td_error), 1.0) if self.overshoot_bound == "obgd" else 1.0
-        return alpha / max(1.0, alpha * kappa * spread * float(trace.abs().sum()))
+        return alpha / max(1.0, alpha * self.kappa * float(trace.norm() * gradient.norm()))
 
     @staticmethod
     def _add_to(params: list[nn.Parameter], flat_step: th.Tensor) -> None:
@@ -639,9 +582,9 @@ class SelfReflectAC(BaseAlgorithm):
             for step in reversed(steps):
                 value, *gradients = self._value_and_gradients(self.policy.q_values(step.obs), step.action)
                 td_error = step.reward + self.gamma * self._value(step.next_obs) - value
-                for params, gradient, (alpha, kappa) in zip(groups, gradients, step_sizes):
+                for params, gradient, alpha in zip(groups, gradients, step_sizes):
                     if params:
-                        bounded = self._bounded(alpha, kappa, td_error, gradient, gradient)
+                        bounded = self._bounded(alpha, gradient, gradient)
                         self._add_to(params, (bounded * td_error) * gradient)
 
     def _decide(self, decision: Literal["reflect", "rewind"], replay_sweeps: int = 0, bumps_only: bool = False) -> None:

@@ -3,7 +3,7 @@ Eligibility traces of one parameter group: accumulating (fixed λ) or conjugate-
 
 The conjugate form follows the paper's eq. (7), (11), (12): the squared TD error
 Err² = δ² has the gradient g_t = −2 δ_t ∇V(s_t); a conjugate-gradient rule gives β_t; the trace
-decays by γλ_t with λ_t = β_t / (γ |δ_t|) (or the paper's signed β_t / (γ δ_t)), bounded to
+decays by γλ_t with λ_t = β_t / (γ |δ_t|) (eq. 12's Err_t, the error's size), bounded to
 [0, λ_max] (unbounded, the implied λ_t is negative or far above 1 most of the time).
 ``docs/ALGORITHM.md`` writes the whole step out.
 
@@ -11,7 +11,7 @@ decays by γλ_t with λ_t = β_t / (γ |δ_t|) (or the paper's signed β_t / (�
 first step of an episode) gives β = 0; for HS, whose denominator (g_t − g_{t−1})ᵀ p_{t−1} is a
 difference of large terms, one within ``HS_RELATIVE_GUARD`` ‖g_t − g_{t−1}‖ ‖p_{t−1}‖ is
 rounding noise and gives β = 0 (a steepest-descent restart). A relative guard for PR and FR too
-was measured and not kept (``docs/BENCHMARKS.md``).
+was measured and not kept (``docs/history/BENCHMARKS.md``).
 """
 
 from collections.abc import Callable
@@ -21,9 +21,7 @@ import torch as th
 
 TraceMode = Literal["accumulating", "conjugate"]
 BetaRule = Literal["PR", "FR", "HS"]
-LambdaDenominator = Literal["abs", "signed"]
 TRACE_MODES: tuple[str, ...] = ("accumulating", "conjugate")
-LAMBDA_DENOMINATORS: tuple[str, ...] = ("abs", "signed")
 
 # The float32 gradients carry ~1e-7 relative error; an HS denominator below this share of the norms
 # it is made of cannot be told from zero.
@@ -90,8 +88,6 @@ class EligibilityTrace:
         (Hestenes–Stiefel); conjugate mode only
     :param lambda_max: upper bound of the conjugate λ_t
     :param device: torch device of the vectors
-    :param lambda_denominator: ``"abs"``: λ_t = β_t / (γ|δ_t|); ``"signed"``: the paper's
-        β_t / (γ δ_t) (eq. 12 divides by Err_t), so that a negative δ_t gives λ_t = 0
     """
 
     def __init__(
@@ -103,22 +99,16 @@ class EligibilityTrace:
         beta_rule: BetaRule = "PR",
         lambda_max: float = 1.0,
         device: th.device | str = "cpu",
-        lambda_denominator: LambdaDenominator = "abs",
     ) -> None:
         if mode not in TRACE_MODES:
             raise ValueError(f"trace_mode={mode!r} is unknown; expected one of {TRACE_MODES}")
         if beta_rule not in BETA_RULES:
             raise ValueError(f"beta_rule={beta_rule!r} is unknown; expected one of {tuple(BETA_RULES)}")
-        if lambda_denominator not in LAMBDA_DENOMINATORS:
-            raise ValueError(
-                f"lambda_denominator={lambda_denominator!r} is unknown; expected one of {LAMBDA_DENOMINATORS}"
-            )
         self.gamma = gamma
         self.trace_lambda = trace_lambda
         self.mode = mode
         self.beta_rule = beta_rule
         self.lambda_max = lambda_max
-        self.lambda_denominator = lambda_denominator
         self._beta_fn = BETA_RULES[beta_rule]
         self.trace = th.zeros(size, device=device)
         self.prev_gradient = th.zeros(size, dtype=th.float64, device=device)
@@ -148,8 +138,7 @@ class EligibilityTrace:
         else:
             gradient = -2.0 * td_error * value_gradient.to(th.float64)
             beta = self._beta_fn(gradient, self.prev_gradient, self.prev_direction)
-            error = td_error if self.lambda_denominator == "signed" else abs(td_error)
-            scale = self.gamma * (error if abs(error) > _TINY_TD else _TINY_TD)
+            scale = self.gamma * max(abs(td_error), _TINY_TD)
             raw = beta / scale
             self.clipped_low, self.clipped_high = raw <= 0.0, raw >= self.lambda_max
             self.lambda_t = min(max(raw, 0.0), self.lambda_max)

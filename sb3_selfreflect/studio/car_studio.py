@@ -16,8 +16,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from envs.car_maps import BUILTIN_MAPS, CarMap, builtin_map, load_map, save_png
-from envs.sonar_car import SonarCarEnv
+from envs.car.car_maps import BUILTIN_MAPS, CarMap, builtin_map, load_map, save_png
+from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
 

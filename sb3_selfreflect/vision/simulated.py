@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from envs.actions import exploration_action
-from envs.visual_homing import VisualHomingEnv
+from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
 
@@ -30,7 +30,7 @@ class FeatureFit:
     """
 
     # 9 headings x 6 distances: with 5 x 3, 2 % of the views facing the poster 0.45-0.9 m from home
-    # passed for home, and 101 of 300 training episodes stopped there (docs/BENCHMARKS.md).
+    # passed for home, and 101 of 300 training episodes stopped there (docs/history/BENCHMARKS.md).
     n_goal_views: int = 9
     goal_view_spread: float = 30.0
     goal_view_distances: tuple[float, ...] = (-0.1, -0.05, 0.0, 0.05, 0.1, 0.15)

@@ -11,7 +11,7 @@ import pybullet as p
 from gymnasium import spaces
 
 from envs.bullet import direct_client
-from envs.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map, u_trap_map
+from envs.car.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map, u_trap_map
 from envs.topdown import TopDownCanvas
 
 WALL_MODES: tuple[str, ...] = ("slow", "block")
@@ -50,10 +50,10 @@ class SonarCarEnv(gym.Env):
     The map's start pose. Maps: ``"open"``, ``"obstacles"``, ``"corridor"``, ``"u_trap"`` (the
     article's Fig. 9, one fixed layout), the families ``"random"`` (walls and sand) and
     ``"random_u_trap"`` (a U of random size, position and orientation open toward the start, the
-    target behind its bottom, and up to two other walls: :func:`envs.car_maps.u_trap_map`; the id
+    target behind its bottom, and up to two other walls: :func:`envs.car.car_maps.u_trap_map`; the id
     ``SonarCarUTrap-v0``, which blocks at walls), a new seeded map of the family each reset, drawn
     from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one), or the path of a
-    ``.yaml``/``.json``/``.png`` file (see :func:`envs.car_maps.load_map`).
+    ``.yaml``/``.json``/``.png`` file (see :func:`envs.car.car_maps.load_map`).
 
     ## Episode End
     Terminated within ``target_radius`` of the target (with ``alternate_targets=True`` the start

@@ -13,10 +13,10 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from envs.frame_grabber import LatestFrameGrabber
-from envs.nxt_link import NXTLink, RobotLinkError, SensorError
-from envs.reflex import DEFAULT_REFLEX, Reflex
-from envs.transition_log import TransitionLog
+from envs.homing.reflex import DEFAULT_REFLEX, Reflex
+from envs.nxt.frame_grabber import LatestFrameGrabber
+from envs.nxt.link import NXTLink, RobotLinkError, SensorError
+from envs.nxt.transition_log import TransitionLog
 
 RESET_WAITS: tuple[str, ...] = ("touch", "enter", "none")
 BUMP_SENSORS: tuple[str, ...] = ("touch", "ultrasonic")
@@ -54,7 +54,7 @@ DEFAULT_ACTIONS: tuple[ActionSpec, ...] = (
 class RobotReflex:
     """
     The robot's reactive behaviour on the brick: the sensor that feels a bump, and the wheel
-    motions that carry out a :class:`~envs.reflex.Reflex` (by tachometer, so that they do not
+    motions that carry out a :class:`~envs.homing.reflex.Reflex` (by tachometer, so that they do not
     depend on the battery).
 
     :param reflex: back-off, turn and side rule: ``"random"`` (a coin) or ``"freer"`` (after backing
@@ -167,7 +167,7 @@ class NXTRobotVecEnv(VecEnv):
     ``info["collided"]`` (the goal's reactive cost is charged to that action) and
     ``info["reflex"]`` (+1 left, −1 right, 0: it did not fire) say what happened. A bump sensor
     with no valid reading, or a bumper still pressed after backing off, is a
-    :class:`~envs.nxt_link.SensorError` (the motors stopped first).
+    :class:`~envs.nxt.link.SensorError` (the motors stopped first).
 
     ## Rewards and episode end
     Without a goal the reward is 0 and episodes end at ``max_episode_steps``; with one (e.g. the

@@ -3,7 +3,7 @@ The digital twin: the VisualHoming robot in PyBullet served as a LEGO NXT brick 
 nxt-server TCP protocol, with its camera as an MJPEG stream, so that nxt-python's own client and
 ``cv2.VideoCapture`` drive it exactly as they would drive the real robot.
 
-    python -m envs.nxt_twin --nxt-port 2727 --camera-port 8000
+    python -m envs.nxt.twin --nxt-port 2727 --camera-port 8000
 """
 
 import argparse
@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from envs.homing.reflex import clearance
+from envs.homing.visual_homing import VisualHomingEnv
 from envs.mjpeg_server import MJPEGServer
-from envs.nxt_protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream, reply, wants_reply
-from envs.reflex import clearance
-from envs.visual_homing import VisualHomingEnv
+from envs.nxt.protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream, reply, wants_reply
 
 # NXT output ports A, B, C = 0, 1, 2; input ports 1-4 = 0-3.
 LEFT, RIGHT = 1, 2
@@ -423,7 +423,10 @@ class DigitalTwin:
         count, next_tick = 0, time.monotonic()
         while self._running.is_set():
             self.brick.advance(tick * self.time_scale)
-            if count % frame_every == 0 and self.camera is not None:
+            # Behind schedule (a loaded machine), the physics catches up first and the camera skips
+            # frames: the robot's tachometer deadlines are in real time.
+            behind = time.monotonic() - next_tick > tick * frame_every
+            if count % frame_every == 0 and self.camera is not None and not behind:
                 with self.brick.lock:
                     image = self.world.camera()
                 camera = self.camera

@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
-from envs.arena import ArenaSpec
+from envs.homing.arena import ArenaSpec
 
 
 def interior_rects(spec: ArenaSpec) -> np.ndarray:
