@@ -1,6 +1,6 @@
 """
 The calibration of a VisualHoming-v0 world for the paper's protocol, and what its features can
-tell, in five measurements (default: the protocol's world, ``PROTOCOL_WORLD``):
+tell, in five measurements (default: the protocol's world, ``VisualHoming-v0`` as registered):
 
 1. the task: the oracle's fewest actions from the start region, and how often a uniformly random
    walk reaches home within 500 steps (and in how many);

@@ -6,6 +6,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+# VisualHoming-v0's earlier default world (2.4 m, a 0.2 m barrier, 0.25 m steps, home within 0.2 m):
+# the geometry the world's and the features' tests were worked out in. The registered defaults, the
+# paper's world, are tested in test_protocol.py.
+WIDE_WORLD: dict[str, Any] = dict(
+    arena_size=2.4, barrier_gap=0.9, barrier_height=0.2, forward_step=0.25, goal_radius=0.2
+)
+
 
 class ScriptedFeatureEnv(gym.Env):
     """

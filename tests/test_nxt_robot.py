@@ -119,7 +119,8 @@ def test_nxt_python_client_drives_the_twin(twin) -> None:
 def test_link_commands_ask_for_replies_and_tachos_come_back(twin) -> None:
     link = link_to(twin)
     link.set_powers(50, -50)
-    assert eventually(lambda: link.tacho()[0] > 20)
+    # Both wheels past 20°: a poll between the two motors' updates can see one a step behind.
+    assert eventually(lambda: (lambda left, right: left > 20 and right < -20)(*link.tacho()))
     link.stop()
     left, right = link.tacho()
     assert right < -20 < 20 < left, "a spin: the wheels turn opposite ways"
@@ -391,11 +392,15 @@ def test_frozen_camera_is_a_clear_error_and_stops_the_motors(twin, tmp_path) -> 
     env.reset()
     env.step(np.array([0]))
     twin.freeze_camera()
+    # A frame already on its way (the stream and the decoder buffer one or two) may still come fresh
+    # after the freeze; within three steps the camera's silence is the error.
     with pytest.raises(CameraError, match="no fresh frame"):
-        env.step(np.array([0]))
+        for _ in range(3):
+            env.step(np.array([0]))
     assert motors_stopped(twin)
-    log = read_log(tmp_path / "log")
-    assert [r["kind"] for r in log] == ["reset", "transition", "event"] and "CameraError" in log[-1]["error"]
+    kinds = [r["kind"] for r in read_log(tmp_path / "log")]
+    assert kinds[:2] == ["reset", "transition"] and kinds[-1] == "event" and len(kinds) <= 5
+    assert "CameraError" in read_log(tmp_path / "log")[-1]["error"]
     twin.freeze_camera(False)
     env.close()
 

@@ -14,7 +14,6 @@ from envs.homing.reflex import Reflex
 from envs.homing.visual_homing import shows_home_poster
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
 from sb3_selfreflect.experiments.protocol import (
-    PROTOCOL_WORLD,
     ProtocolConfig,
     protocol_record,
     protocol_world,
@@ -88,8 +87,8 @@ def test_reproduce_paper_script_flags(tmp_path) -> None:
 
 def test_world_overrides_are_read_as_yaml_and_checked() -> None:
     world = protocol_world(["layout=block", "forward_step=0.25", "terminate_on_success=false"])
-    assert world == {**PROTOCOL_WORLD, "layout": "block", "forward_step": 0.25, "terminate_on_success": False}
-    assert protocol_world() == PROTOCOL_WORLD and protocol_world() is not PROTOCOL_WORLD
+    assert world == {"layout": "block", "forward_step": 0.25, "terminate_on_success": False}
+    assert protocol_world() == {}  # the registered world is the protocol's
     for bad in ("layout", "=block", "forward step=1"):
         with pytest.raises(ValueError, match="is not KEY=VALUE"):
             protocol_world([bad])
@@ -98,11 +97,16 @@ def test_world_overrides_are_read_as_yaml_and_checked() -> None:
 def test_yaml_visual_homing_worlds_are_the_protocols() -> None:
     for name in ("selfreflect_ac.yml", "a2c.yml"):
         entry = yaml.safe_load((ROOT / "zoo_configs" / name).read_text())["VisualHoming-v0"]
-        assert entry["env_kwargs"] == {**PROTOCOL_WORLD, "terminate_on_success": False}, name
+        assert entry["env_kwargs"] == {"terminate_on_success": False}, name
 
 
-def test_the_protocol_world_is_the_papers_behind_a_low_barrier() -> None:
-    env = gym.make("VisualHoming-v0", **PROTOCOL_WORLD)
+def test_the_registered_world_is_the_papers_behind_a_low_barrier() -> None:
+    env = gym.make("VisualHoming-v0")
+    assert (env.unwrapped.spec_arena.size, env.unwrapped.motion.forward_step, env.unwrapped.goal_radius) == (
+        1.8,
+        0.15,
+        0.4,
+    )
     world = env.unwrapped
     spec = world.spec_arena
     rects = np.array(
@@ -139,7 +143,7 @@ def test_imitation_rollouts_label_the_oracles_way_home_and_only_that() -> None:
     from sb3_selfreflect.vision.simulated import fit_features
     from sb3_selfreflect.vision.visual_goal import VisualGoal
 
-    env = gym.make("VisualHoming-v0", max_episode_steps=None, **{**PROTOCOL_WORLD, "terminate_on_success": False})
+    env = gym.make("VisualHoming-v0", max_episode_steps=None, terminate_on_success=False)
     _, info = env.reset(seed=3)
     fit = FeatureFit(n_goal_views=3, goal_view_distances=(0.0,), exploration_images=60)
     goal = VisualGoal(fit_features(env.unwrapped, fit, seed=0))

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import WIDE_WORLD
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
@@ -19,7 +20,7 @@ NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 
 @pytest.fixture(scope="module")
 def world():
-    env = gym.make("VisualHoming-v0", terminate_on_success=False, **NOISE_FREE)
+    env = gym.make("VisualHoming-v0", terminate_on_success=False, **WIDE_WORLD, **NOISE_FREE)
     env.reset(seed=0)
     yield env
     env.close()

@@ -4,11 +4,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import WIDE_WORLD
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs  # noqa: F401  (registers the ids)
 from envs.actions import FORWARD
-from envs.homing.arena import make_arena
 from envs.homing.diff_drive import DiffDriveRobot
 from envs.homing.oracle import circle_hits_rects, geodesic_field, interior_rects
 from envs.homing.reflex import Reflex, clearance, obstacle_bearing
@@ -17,9 +17,14 @@ from envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 
 
+def wide_world(**kwargs) -> gym.Env:
+    """``VisualHoming-v0`` in the earlier default world (:data:`helpers.WIDE_WORLD`), ``kwargs`` on top."""
+    return gym.make("VisualHoming-v0", **{**WIDE_WORLD, **kwargs})
+
+
 @pytest.fixture(scope="module")
 def env():
-    world = gym.make("VisualHoming-v0")
+    world = wide_world()
     yield world
     world.close()
 
@@ -29,13 +34,13 @@ def test_spaces_and_checkers(env) -> None:
     assert env.action_space == gym.spaces.Discrete(3)
     gym_check_env(env.unwrapped, skip_render_check=True)
     sb3_check_env(env.unwrapped, warn=False)
-    small = gym.make("VisualHoming-v0", image_width=80, image_height=60, render_mode="rgb_array")
+    small = wide_world(image_width=80, image_height=60, render_mode="rgb_array")
     gym_check_env(small.unwrapped)
     assert small.reset(seed=0)[0].shape == (60, 80, 3)
 
 
 def test_registration_sets_the_step_cap() -> None:
-    world = gym.make("VisualHoming-v0")
+    world = wide_world()
     assert world.spec.max_episode_steps == 500
     world.reset(seed=0)
     ends = []
@@ -49,7 +54,7 @@ def test_same_seed_same_actions_bit_identical() -> None:
     actions = np.random.default_rng(3).integers(0, 3, 60)
     runs = []
     for _ in range(2):
-        world = gym.make("VisualHoming-v0")
+        world = wide_world()
         obs, info = world.reset(seed=42)
         frames, poses = [obs], [info["pose"]]
         for action in actions:
@@ -62,7 +67,7 @@ def test_same_seed_same_actions_bit_identical() -> None:
     assert reflexes, "the registered defaults have the reflex"
     np.testing.assert_array_equal(runs[0][0], runs[1][0])
     assert runs[0][1] == runs[1][1]
-    other = gym.make("VisualHoming-v0")
+    other = wide_world()
     assert other.reset(seed=43)[1]["pose"] != runs[0][1][0][:3]
 
 
@@ -70,7 +75,7 @@ def test_same_seed_same_actions_bit_identical() -> None:
     ("layout", "tolerance"), [("barrier", None), ("block", 30.0), ("open", None), ("zigzag", None)]
 )
 def test_oracle_path_reaches_home_in_oracle_steps(layout: str, tolerance: float | None) -> None:
-    world = gym.make("VisualHoming-v0", layout=layout, goal_heading_tolerance=tolerance, **NOISE_FREE)
+    world = wide_world(layout=layout, goal_heading_tolerance=tolerance, **NOISE_FREE)
     for seed in range(3):
         _, info = world.reset(seed=seed)
         actions = world.unwrapped.oracle_actions
@@ -90,7 +95,7 @@ def test_rewards_along_the_oracle_path_are_the_sum_of_their_terms() -> None:
     # step −0.01, turn −0.02 more, progress 0.5 per metre of geodesic distance, goal 3 at arrival:
     # numbers unlike the defaults, so that every term is seen on its own.
     rewards = dict(step_reward=-0.01, turn_reward=-0.02, progress_reward=0.5, goal_reward=3.0, bump_reward=-0.7)
-    world = gym.make("VisualHoming-v0", **rewards, **NOISE_FREE)
+    world = wide_world(**rewards, **NOISE_FREE)
     _, info = world.reset(seed=1)
     distance = world.unwrapped.geodesic(info["pose"][:2])
     for action in world.unwrapped.oracle_actions:
@@ -104,22 +109,22 @@ def test_rewards_along_the_oracle_path_are_the_sum_of_their_terms() -> None:
 
 
 def test_heading_tolerance_makes_facing_home_part_of_success() -> None:
-    world = gym.make("VisualHoming-v0", goal_heading_tolerance=30.0, **NOISE_FREE)
+    world = wide_world(goal_heading_tolerance=30.0, **NOISE_FREE)
     home = world.unwrapped.spec_arena.home
     assert world.reset(options={"pose": (home[0], home[1], home[2] + np.deg2rad(20))})[1]["is_success"]
     assert not world.reset(options={"pose": (home[0], home[1], home[2] + np.deg2rad(60))})[1]["is_success"]
-    plain = gym.make("VisualHoming-v0", **NOISE_FREE)
+    plain = wide_world(**NOISE_FREE)
     assert plain.reset(options={"pose": (home[0], home[1], home[2] + np.deg2rad(60))})[1]["is_success"]
     with pytest.raises(ValueError, match="goal_heading_tolerance=0"):
-        gym.make("VisualHoming-v0", goal_heading_tolerance=0)
+        wide_world(goal_heading_tolerance=0)
 
 
 def test_goal_views_at_several_distances_and_a_low_barrier() -> None:
-    world = gym.make("VisualHoming-v0")
+    world = wide_world()
     views = world.unwrapped.goal_views(3, 40.0, distances=(-0.1, 0.0, 0.15))
     assert views.shape == (9, 120, 160, 3)
     assert np.abs(views[1].astype(int) - views[7].astype(int)).mean() > 5, "farther views differ"
-    low = gym.make("VisualHoming-v0", barrier_height=0.08)
+    low = wide_world(barrier_height=0.08)
     low.reset(seed=0)
     world.reset(seed=0)
     # Behind a barrier below the camera, the robot sees over it: more of the far wall.
@@ -127,8 +132,8 @@ def test_goal_views_at_several_distances_and_a_low_barrier() -> None:
 
 
 def test_barrier_forces_a_detour() -> None:
-    barrier = gym.make("VisualHoming-v0", **NOISE_FREE)
-    open_arena = gym.make("VisualHoming-v0", layout="open", **NOISE_FREE)
+    barrier = wide_world(**NOISE_FREE)
+    open_arena = wide_world(layout="open", **NOISE_FREE)
     with_barrier = barrier.reset(seed=0)[1]
     without = open_arena.reset(seed=0)[1]
     assert with_barrier["oracle_steps"] >= 2 * without["oracle_steps"]
@@ -137,7 +142,7 @@ def test_barrier_forces_a_detour() -> None:
 
 @pytest.mark.parametrize("forward_step", [0.25, 1.0, 3.0])
 def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> None:
-    world = gym.make("VisualHoming-v0", forward_step=forward_step, reflex=None, **NOISE_FREE)
+    world = wide_world(forward_step=forward_step, reflex=None, **NOISE_FREE)
     half = world.unwrapped.spec_arena.size / 2
     reach = world.unwrapped.robot.spec.radius  # the footprint collides as its bounding circle
     world.reset(options={"pose": (0.0, 0.6, np.pi / 2)})  # facing the north wall
@@ -162,7 +167,7 @@ def test_driving_into_walls_collides_and_never_tunnels(forward_step: float) -> N
 def test_a_robot_pressed_against_a_wall_can_still_turn_away() -> None:
     # With a box footprint its front corners could not sweep round: 39 of 40 random walks behind a
     # low barrier ended wedged against it for good.
-    world = gym.make("VisualHoming-v0", turn_angle=90.0, reflex=None, **NOISE_FREE)
+    world = wide_world(turn_angle=90.0, reflex=None, **NOISE_FREE)
     world.reset(options={"pose": (0.0, 0.9, np.pi / 2)})
     for _ in range(3):
         _, _, _, _, info = world.step(0)
@@ -175,7 +180,7 @@ def test_a_robot_pressed_against_a_wall_can_still_turn_away() -> None:
 
 
 def test_the_reflex_fires_on_a_blocked_move_and_only_then() -> None:
-    world = gym.make("VisualHoming-v0", progress_reward=0.0, reflex=dict(side="away"), **NOISE_FREE)
+    world = wide_world(progress_reward=0.0, reflex=dict(side="away"), **NOISE_FREE)
     half, reach = world.unwrapped.spec_arena.size / 2, world.unwrapped.robot.spec.radius
     _, info = world.reset(options={"pose": (0.0, 0.7, np.pi / 2 - 0.3)})  # the north wall ahead, on the left
     y = info["pose"][1]
@@ -197,7 +202,7 @@ def test_the_reflex_fires_on_a_blocked_move_and_only_then() -> None:
 
 
 def test_reflex_side_rules() -> None:
-    world = gym.make("VisualHoming-v0", **NOISE_FREE)
+    world = wide_world(**NOISE_FREE)
     rects = world.unwrapped.spec_arena.solid_rects()
     half = world.unwrapped.spec_arena.size / 2
     # Facing north, the east wall close on the right.
@@ -221,7 +226,7 @@ def test_reflex_side_rules() -> None:
 
 def test_the_random_reflex_is_seeded_and_can_be_switched_off() -> None:
     def bumps(seed: int, reflex) -> list[tuple]:
-        world = gym.make("VisualHoming-v0", reflex=reflex)
+        world = wide_world(reflex=reflex)
         world.reset(seed=seed, options={"pose": (0.0, 0.9, np.pi / 2)})
         world.unwrapped.np_random = np.random.default_rng(seed)
         out = []
@@ -259,7 +264,7 @@ def test_reset_pose_inside_a_wall_is_an_error(env) -> None:
 
 
 def test_two_envs_in_one_process_are_independent() -> None:
-    a, b = gym.make("VisualHoming-v0"), gym.make("VisualHoming-v0")
+    a, b = wide_world(), wide_world()
     obs_a, _ = a.reset(seed=0)
     obs_b, _ = b.reset(seed=0)
     np.testing.assert_array_equal(obs_a, obs_b)
@@ -273,7 +278,7 @@ def test_two_envs_in_one_process_are_independent() -> None:
 
 
 def test_info_ground_truth() -> None:
-    world = gym.make("VisualHoming-v0", **NOISE_FREE, terminate_on_success=False)
+    world = wide_world(**NOISE_FREE, terminate_on_success=False)
     home = world.unwrapped.spec_arena.home
     _, info = world.reset(options={"pose": home})
     assert info["is_success"] and info["orientation_ok"] and info["distance_to_home"] < 0.05
@@ -293,7 +298,7 @@ def test_info_ground_truth() -> None:
 
 
 def test_goal_views_and_top_down_render() -> None:
-    world = gym.make("VisualHoming-v0", render_mode="rgb_array")
+    world = wide_world(render_mode="rgb_array")
     world.reset(seed=0)
     pose = world.unwrapped.robot.pose.copy()
     views = world.unwrapped.goal_views(4)
@@ -314,7 +319,7 @@ def test_goal_views_and_top_down_render() -> None:
 
 
 def test_wheel_power_interface_and_tachometers() -> None:
-    world = gym.make("VisualHoming-v0", **NOISE_FREE)
+    world = wide_world(**NOISE_FREE)
     world.reset(options={"pose": (0.5, -0.6, np.pi / 2)})
     robot: DiffDriveRobot = world.unwrapped.robot
     robot.tacho[:] = 0
@@ -335,7 +340,7 @@ def test_wheel_power_interface_and_tachometers() -> None:
 
 
 def test_geodesic_distance_goes_around_the_barrier() -> None:
-    spec = make_arena()
+    spec = wide_world().unwrapped.spec_arena
     field = geodesic_field(spec, 0.12)
     start = np.array(spec.start[:2])
     straight = np.hypot(*(start - spec.home[:2]))
@@ -363,7 +368,7 @@ def test_geodesic_distance_goes_around_the_barrier() -> None:
 )
 def test_bad_kwargs_are_named(kwargs: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
-        gym.make("VisualHoming-v0", **kwargs)
+        wide_world(**kwargs)
     with pytest.raises(ValueError, match="render_mode='human'"):
         VisualHomingEnv(render_mode="human")
 
@@ -376,7 +381,7 @@ def test_world_variations_change_the_views() -> None:
         "plain": dict(texture="plain"),
         "dim": dict(light_ambient=0.2),
     }.items():
-        world = gym.make("VisualHoming-v0", **kwargs)
+        world = wide_world(**kwargs)
         world.unwrapped.robot.place(0.6, 0.0, np.pi / 2)
         views[name] = world.unwrapped.camera().astype(int)
         world.close()
@@ -385,8 +390,8 @@ def test_world_variations_change_the_views() -> None:
 
 
 def test_home_poster_sighting_sees_occlusion() -> None:
-    tall = gym.make("VisualHoming-v0", **NOISE_FREE)  # a 0.2 m barrier, above the 0.11 m camera
-    low = gym.make("VisualHoming-v0", barrier_height=0.06, **NOISE_FREE)
+    tall = wide_world(**NOISE_FREE)  # a 0.2 m barrier, above the 0.11 m camera
+    low = wide_world(barrier_height=0.06, **NOISE_FREE)
     home = tall.unwrapped.spec_arena.home
     for env in (tall, low):
         env.reset(options={"pose": home})

@@ -30,15 +30,7 @@ SonarCarUTrap-v0:
 
 # A2C on the paper's task, the same DeepNRB features and reward as SelfReflectAC.
 VisualHoming-v0:
-  env_kwargs:
-    layout: barrier
-    arena_size: 1.8
-    barrier_gap: 1.1
-    barrier_height: 0.06
-    forward_step: 0.15
-    goal_radius: 0.4
-    goal_heading_tolerance: null
-    reflex: {backoff: 0.05, turn: 90.0, side: random}   # back off and turn away after a bump
+  env_kwargs:  # the registered world is the paper's (and the protocol's)
     terminate_on_success: false
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:

@@ -1,7 +1,7 @@
 # SelfReflectAC, rl-zoo3 format:
 #   sb3-selfreflect train --algo selfreflect_ac --env GridHoming-v0 --conf-file zoo_configs/selfreflect_ac.yml
 # An entry names only what differs from SelfReflectAC's constructor defaults (tests check it);
-# the VisualHoming-v0 world is the protocol's (sb3_selfreflect.experiments.protocol.PROTOCOL_WORLD).
+# the VisualHoming-v0 world is the registered one, the paper's (and the protocol's).
 
 # A vector-observation world: one-hot cell and heading, the world's own sparse 0/1 reward.
 GridHoming-v0:
@@ -15,15 +15,7 @@ GridHoming-v0:
 # The paper's task: the camera world seen through DeepNRB features; the feature model is fitted
 # (goal views + an exploratory run) into the file below the first time, then reused.
 VisualHoming-v0:
-  env_kwargs:
-    layout: barrier
-    arena_size: 1.8
-    barrier_gap: 1.1
-    barrier_height: 0.06
-    forward_step: 0.15
-    goal_radius: 0.4
-    goal_heading_tolerance: null
-    reflex: {backoff: 0.05, turn: 90.0, side: random}   # back off and turn away after a bump
+  env_kwargs:  # the registered world is the paper's (and the protocol's)
     terminate_on_success: false   # the agent decides it is home (DeepNRB >= 0.97)
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:

@@ -75,16 +75,17 @@ def _wall_colours(texture: str, rng: np.random.Generator, n_panels: int) -> list
 
 
 def make_arena(
-    layout: str = "barrier",
-    size: float = 2.4,
-    barrier_gap: float = 0.9,
-    texture: str = "panels",
-    palette_seed: int = 0,
+    *,
+    layout: str,
+    size: float,
+    barrier_gap: float,
+    texture: str,
+    palette_seed: int,
+    barrier_height: float,
     wall_height: float = 0.3,
-    barrier_height: float = 0.2,
 ) -> ArenaSpec:
     """
-    Build the geometry of one of the built-in arenas.
+    Build the geometry of one of the built-in arenas (``VisualHomingEnv`` holds the defaults).
 
     :param layout: ``"barrier"`` (a barrier between start and home, passable at one end),
         ``"block"`` (a short barrier right between start and home, passable at both ends),
@@ -106,7 +107,7 @@ def make_arena(
     if not size >= 1.6:
         raise ValueError(f"size={size!r} must be at least 1.6 m (the robot needs room to pass the barrier)")
     widest = size - 0.3 if layout == "barrier" else size / 2
-    if not 0.35 <= barrier_gap <= widest:
+    if layout != "open" and not 0.35 <= barrier_gap <= widest:  # the open arena has no barrier
         raise ValueError(f"barrier_gap={barrier_gap!r} must lie in [0.35, {widest:g}] metres for layout={layout!r}")
     for name, value in (("wall_height", wall_height), ("barrier_height", barrier_height)):
         if not value > 0:

@@ -89,7 +89,11 @@ class VisualHomingEnv(gym.Env):
     ``tacho`` (wheel rotation in degrees, left and right, since reset).
 
     ## Arguments
-    ``gym.make("VisualHoming-v0", layout="zigzag", texture="plain", ...)``:
+    The defaults are the paper's world, the one its protocol runs in (``docs/PROTOCOL.md``): a
+    1.8 m arena, a 6 cm barrier the camera sees over with a 1.1 m passage, 0.15 m steps, success
+    within 0.4 m of home, the reflex on. Other worlds by keyword, e.g. the earlier default
+    ``gym.make("VisualHoming-v0", arena_size=2.4, barrier_gap=0.9, barrier_height=0.2,
+    forward_step=0.25, goal_radius=0.2)``, or ``layout="zigzag", barrier_gap=0.9, ...``:
 
     :param layout: ``"barrier"`` (default: a long barrier, passable at one end), ``"block"`` (a short
         barrier right between start and home), ``"open"`` (no barrier) or ``"zigzag"`` (two barriers)
@@ -129,21 +133,21 @@ class VisualHomingEnv(gym.Env):
     def __init__(
         self,
         layout: str = "barrier",
-        arena_size: float = 2.4,
-        barrier_gap: float = 0.9,
-        barrier_height: float = 0.2,
+        arena_size: float = 1.8,
+        barrier_gap: float = 1.1,
+        barrier_height: float = 0.06,
         texture: str = "panels",
         palette_seed: int = 0,
         image_width: int = 160,
         image_height: int = 120,
-        forward_step: float = 0.25,
+        forward_step: float = 0.15,
         turn_angle: float = 45.0,
         distance_noise: float = 0.05,
         turn_noise: float = 0.1,
         drift_noise: float = 2.0,
         start_noise: float = 0.05,
         start_heading_noise: float = 10.0,
-        goal_radius: float = 0.2,
+        goal_radius: float = 0.4,
         goal_heading_tolerance: float | None = None,
         step_reward: float = -0.01,
         turn_reward: float = -0.01,
@@ -181,8 +185,9 @@ class VisualHomingEnv(gym.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
         self.spec_arena: ArenaSpec = make_arena(
-            layout, arena_size, barrier_gap, texture, palette_seed, barrier_height=barrier_height
-        )
+            layout=layout, size=arena_size, barrier_gap=barrier_gap, texture=texture,
+            palette_seed=palette_seed, barrier_height=barrier_height,
+        )  # fmt: skip
         self.image_size = (image_width, image_height)
         self.motion = Motion(forward_step, np.deg2rad(turn_angle))
         self.distance_noise, self.turn_noise, self.drift_noise = distance_noise, turn_noise, np.deg2rad(drift_noise)

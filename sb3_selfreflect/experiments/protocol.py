@@ -32,21 +32,6 @@ from sb3_selfreflect.vision.visual_goal import SIGMOID_CRITIC_REWARD, VisualGoal
 
 ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 
-# The world of the experiment (docs/PROTOCOL.md, docs/WORLDS.md): the robot starts behind a barrier
-# that blocks the straight line home, low enough (6 cm) for its 11 cm camera to see the home poster
-# over it, in a 1.8 m arena with 0.15 m steps (the oracle needs 10-14 actions; the paper's cool-down
-# took 13.4). Home = within 0.4 m, as the paper counts it; facing home is recorded apart. The robot
-# has the paper's reactive behaviour: after a bump it backs off 5 cm and turns 90 degrees.
-PROTOCOL_WORLD: dict[str, Any] = dict(
-    layout="barrier",
-    arena_size=1.8,
-    barrier_gap=1.1,
-    barrier_height=0.06,
-    forward_step=0.15,
-    goal_radius=0.4,
-    goal_heading_tolerance=None,
-    reflex=dict(backoff=0.05, turn=90.0, side="random"),
-)
 # Where the protocol's SelfReflectAC differs from its configuration: success is what the agent sees
 # (the visual goal ended the episode), not the simulator's ground truth.
 SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None)
@@ -76,12 +61,13 @@ def protocol_hyperparameters(training_episodes: int) -> dict[str, Any]:
 
 def protocol_world(overrides: list[str] | None = None) -> dict[str, Any]:
     """
-    The protocol's world with ``KEY=VALUE`` overrides from a command line, values read as YAML.
+    The protocol's world, ``VisualHoming-v0`` as registered (its defaults are the paper's world:
+    ``docs/WORLDS.md``), with ``KEY=VALUE`` overrides from a command line, values read as YAML.
 
     :param overrides: e.g. ``["layout=block", "forward_step=0.25"]``
-    :return: keyword arguments of ``VisualHoming-v0``
+    :return: keyword arguments of ``VisualHoming-v0``: the overrides
     """
-    world = dict(PROTOCOL_WORLD)
+    world: dict[str, Any] = {}
     for item in overrides or []:
         key, sep, value = item.partition("=")
         if not sep or not key.isidentifier():
@@ -137,7 +123,7 @@ class ProtocolConfig:
 
     seed: int = 0
     algo: str = "selfreflect_ac"
-    env_kwargs: dict[str, Any] = field(default_factory=lambda: dict(PROTOCOL_WORLD))
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
     fit: FeatureFit = field(default_factory=FeatureFit)
     reward_kwargs: dict[str, Any] = field(default_factory=dict)
     observe_bumps: bool = False
