@@ -137,6 +137,7 @@ def test_an_episode_at_the_step_cap_is_a_failure_even_at_home() -> None:
     assert not protocol_record(0, {**info, "is_success": False}, truncated=False, learned=True).success
 
 
+@pytest.mark.slow
 def test_imitation_rollouts_label_the_oracles_way_home_and_only_that() -> None:
     """The oracle's episode is labelled step by step; a visual-stop one is not."""
     from sb3_selfreflect.experiments import imitation as module

@@ -47,6 +47,7 @@ class LatestFrameGrabber:
 
     def _run(self) -> None:
         capture = None
+        replay = False
         while not self._stop.is_set():
             if capture is None or not capture.isOpened():
                 capture = self._open()
@@ -54,12 +55,18 @@ class LatestFrameGrabber:
                     self.reconnects += 1
                     self._stop.wait(self.retry_seconds)
                     continue
+                # A stream server sends its latest frame to a new viewer at once: after a reconnect
+                # that frame may be the one a frozen camera sent last, so it is no sign of life.
+                replay = self._frame is not None
             ok, frame = capture.read()
             if not ok:
                 capture.release()
                 capture = None
                 self.reconnects += 1
                 self._stop.wait(self.retry_seconds)
+                continue
+            if replay:
+                replay = False
                 continue
             with self._new:
                 self._frame, self._stamp = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), time.monotonic()
