@@ -55,8 +55,8 @@ class LatestFrameGrabber:
                     self.reconnects += 1
                     self._stop.wait(self.retry_seconds)
                     continue
-                # A stream server sends its latest frame to a new viewer at once: after a reconnect
-                # that frame may be the one a frozen camera sent last, so it is no sign of life.
+                # The MJPEG server (envs/mjpeg_server.py) sends its latest frame to a new viewer at
+                # once: after a reconnect that frame may be the one a frozen camera sent last.
                 replay = self._frame is not None
             ok, frame = capture.read()
             if not ok:

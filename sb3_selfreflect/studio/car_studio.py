@@ -4,6 +4,7 @@ it. One worker thread owns the world and the model (PyBullet and torch are drive
 the page's requests check their input, hand the worker commands and read a snapshot of its state.
 """
 
+import inspect
 import queue
 import tempfile
 import threading
@@ -21,7 +22,8 @@ from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
 
-CAR_RADIUS = 0.15  # SonarCarEnv's default; a model's own env_kwargs may set another
+# SonarCarEnv's own default, read from its signature (a model's env_kwargs may set another).
+CAR_RADIUS: float = inspect.signature(SonarCarEnv).parameters["car_radius"].default
 MAX_TRAIN_STEPS = 200_000
 
 
