@@ -24,9 +24,19 @@ RAY = str(Path(sys.executable).with_name("ray"))
 
 
 def free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+    return free_ports(1)[0]
+
+
+def free_ports(count: int) -> list[int]:
+    """``count`` distinct ports free on 127.0.0.1 (all held open together, so none repeats)."""
+    probes = [socket.socket() for _ in range(count)]
+    try:
+        for probe in probes:
+            probe.bind(("127.0.0.1", 0))
+        return [probe.getsockname()[1] for probe in probes]
+    finally:
+        for probe in probes:
+            probe.close()
 
 
 def postgres_binaries() -> tuple[str, str]:
@@ -135,10 +145,13 @@ def ray_head(directory: Path, num_cpus: int = 2) -> Iterator[tuple[str, dict[str
     token = directory / "token"
     token.write_text(secrets.token_hex(32))
     environment = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token)}
-    port = free_port()
+    # Every port Ray would otherwise take from a fixed default is chosen here: a free port drawn for
+    # one component can be another's default (CI once drew 52365, the dashboard agent's).
+    port, client_port, agent_port, agent_grpc_port = free_ports(4)
     command = [
         RAY, "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(port),
-        "--ray-client-server-port", str(free_port()), "--temp-dir", str(directory), "--num-cpus", str(num_cpus),
+        "--ray-client-server-port", str(client_port), "--dashboard-agent-listen-port", str(agent_port),
+        "--dashboard-agent-grpc-port", str(agent_grpc_port), "--temp-dir", str(directory), "--num-cpus", str(num_cpus),
         "--include-dashboard", "false", "--disable-usage-stats",
     ]  # fmt: skip
     log = (directory / "ray_start.log").open("w")
@@ -153,7 +166,8 @@ def ray_head(directory: Path, num_cpus: int = 2) -> Iterator[tuple[str, dict[str
         yield address, environment
     finally:
         # Ctrl-C is how `ray start --block` stops; whatever survives it goes with the process group.
-        os.killpg(head.pid, signal.SIGINT)
+        with suppress(ProcessLookupError):
+            os.killpg(head.pid, signal.SIGINT)
         with suppress(subprocess.TimeoutExpired):
             head.wait(10)
         with suppress(ProcessLookupError):
