@@ -259,7 +259,7 @@ def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hy
     return digest(effective_entry(algo_file, env_id, env_overrides, hyper_overrides))
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10, help="training seeds on random maps (A2C)")
     parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
@@ -278,7 +278,11 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
     add_sweep_arguments(parser)
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"command: python {' '.join(sys.argv)}", flush=True)

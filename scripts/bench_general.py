@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_selfreflect.experiments import statistics
+from sb3_selfreflect.experiments.results import add_result_arguments, publish
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
 
 
@@ -201,7 +202,7 @@ def plot(runs: list[dict[str, Any]], tasks: list[str], algos: list[str], path: P
     figure.savefig(path, dpi=100)
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
@@ -210,7 +211,12 @@ def main() -> None:
     parser.add_argument("--reflection", type=json.loads, default={}, help="SelfReflectionCallback arguments (JSON)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_general"))
     add_sweep_arguments(parser)
-    args = parser.parse_args()
+    add_result_arguments(parser, "SelfReflectAC's defaults on gymnasium's small tasks")
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
     out = args.out.resolve()
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     # One folder per SelfReflectAC configuration, so that runs of different --kwargs never mix.
@@ -229,9 +235,13 @@ def main() -> None:
     runs = [dict(sweep.results[job.key], config=config) for job in jobs if job.key in sweep.results]
     record = dict(kwargs=args.kwargs, reflection=args.reflection, runs=runs)
     (out / "bench_general.json").write_text(json.dumps(record, indent=1))
-    print(summarise(runs, args.tasks, args.algos))
+    table = summarise(runs, args.tasks, args.algos)
+    print(table)
     seconds = {a: np.median([r["seconds"] for r in runs if r["algo"] == a]) for a in args.algos}
-    print("median seconds per run: " + ", ".join(f"{a} {s:.0f}" for a, s in seconds.items()))
+    timing = "median seconds per run: " + ", ".join(f"{a} {s:.0f}" for a, s in seconds.items())
+    print(timing)
+    settings = f"SelfReflectAC's --kwargs {json.dumps(args.kwargs)}, --reflection {json.dumps(args.reflection)}. "
+    publish(args, table, settings + "Cells: seeds solved · IQM [95 % CI] over seeds; " + timing + ".")
     plot(runs, args.tasks, args.algos, out / "bench_general_curves.png")
     print(f"wrote {out / 'bench_general.json'} and {out / 'bench_general_curves.png'}")
     sys.exit(report_failures(sweep))

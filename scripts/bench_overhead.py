@@ -19,6 +19,7 @@ from stable_baselines3 import A2C
 
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
+from sb3_selfreflect.experiments.results import add_result_arguments, publish
 
 ENV_ID = "GridHoming-v0"
 # The grid world with returns in (0, 1), so that the paper's sigmoid critic learns too (docs/ALGORITHM.md).
@@ -39,12 +40,17 @@ def steps_per_second(algo: str, steps: int, seed: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=5000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: what a small net wants)")
-    args = parser.parse_args()
+    add_result_arguments(parser, "Speed: SelfReflectAC against SB3 A2C")
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
     th.set_num_threads(args.threads)
     rates: dict[str, list[float]] = {name: [] for name in [*SELFREFLECT, "A2C"]}
     print(f"command: python {' '.join(sys.argv)}")
@@ -56,12 +62,23 @@ def main() -> None:
     print(f"\n{ENV_ID}, {args.steps} learning steps, {args.repeats} repeats, torch threads {args.threads}")
     for algo, median in medians.items():
         print(f"  {algo:22s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
+    table = [
+        "| learner | steps/s (median, min–max) | ratio to A2C (median, min–max) |",
+        "|---|---|---|",
+        f"| A2C | {medians['A2C']:.0f} ({min(rates['A2C']):.0f}–{max(rates['A2C']):.0f}) | – |",
+    ]
     for name in SELFREFLECT:
         ratios = [s / a for s, a in zip(rates[name], rates["A2C"])]
-        print(
-            f"  ratio {name} / A2C: median {statistics.median(ratios):.2f} "
-            f"(min {min(ratios):.2f}, max {max(ratios):.2f})"
-        )
+        ratio = f"{statistics.median(ratios):.2f} ({min(ratios):.2f}–{max(ratios):.2f})"
+        print(f"  ratio {name} / A2C: median {ratio}")
+        rate = f"{medians[name]:.0f} ({min(rates[name]):.0f}–{max(rates[name]):.0f})"
+        table.append(f"| {name} | {rate} | {ratio} |")
+    publish(
+        args,
+        "\n".join(table),
+        f"{ENV_ID}, {args.steps} learning steps a run, {args.repeats} repeats, torch threads {args.threads}; the "
+        "learners alternate in one process, so the ratio compares them on the same machine at the same moment.",
+    )
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ import torch as th
 from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect.experiments.results import add_result_arguments, publish
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
 from sb3_selfreflect.vision.simulated import FeatureFit
 
@@ -216,7 +217,7 @@ def plot(rows: list[dict[str, Any]], runs: list[dict[str, Any]], path: Path) -> 
     figure.savefig(path, dpi=110)
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_protocol"))
@@ -230,7 +231,12 @@ def main() -> None:
     )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
     add_sweep_arguments(parser)
-    args = parser.parse_args()
+    add_result_arguments(parser, "The paper's protocol, 10 seeds: SelfReflectAC beside its ablations and SB3")
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
     world = protocol_world(args.world)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     out = args.out.resolve()
@@ -255,10 +261,12 @@ def main() -> None:
     rows = summarise(runs)
     (out / "summary.json").write_text(json.dumps(dict(runs=runs, rows=rows), indent=2))
     plot(rows, runs, out / "bench_protocol.png")
-    print()
-    print(markdown(rows))
-    print("\npaired cool-down success differences, mean [95 % CI], and probability of improvement:")
-    print("\n".join(paired(runs)))
+    table = markdown(rows)
+    differences = "\n".join(
+        ["Paired cool-down success differences, mean [95 % CI], and probability of improvement:", "", *paired(runs)]
+    )
+    print(f"\n{table}\n\n{differences}")
+    publish(args, table, differences)
     print(f"\nwrote {out / 'summary.json'} and {out / 'bench_protocol.png'}")
     sys.exit(report_failures(sweep))
 

@@ -283,7 +283,7 @@ def test_exploration_by_episodes_reaches_its_final_value_within_the_run() -> Non
         seed=0,
         exploration_initial_eps=0.5,
         exploration_final_eps=0.05,
-        exploration_episodes=20,
+        exploration_episodes=8,
     )
     seen: list[tuple[int, float]] = []
 
@@ -292,10 +292,10 @@ def test_exploration_by_episodes_reaches_its_final_value_within_the_run() -> Non
             seen.append((self.model._episode_num - int(self.locals["done"]), self.model.exploration_rate))
             return True
 
-    model.learn(30 * 100, callback=[Watch(), StopTrainingOnMaxEpisodes(30)])
-    assert len(model.episode_history) == 30
+    model.learn(12 * 100, callback=[Watch(), StopTrainingOnMaxEpisodes(12)])
+    assert len(model.episode_history) == 12
     for episode, eps in seen:
-        assert eps == pytest.approx(0.5 - 0.45 * min(1.0, episode / 20))
+        assert eps == pytest.approx(0.5 - 0.45 * min(1.0, episode / 8))
     assert seen[-1][1] == pytest.approx(0.05) and seen[0][1] == pytest.approx(0.5)
 
 

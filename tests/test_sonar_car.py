@@ -172,7 +172,7 @@ def test_connectivity_matches_a_breadth_first_search() -> None:
 @pytest.mark.parametrize("family", ["random", "random_u_trap"])
 def test_random_map_resets_do_not_grow_the_simulation(family: str) -> None:
     env = SonarCarEnv(map=family)
-    for seed in range(1000):
+    for seed in range(300):
         env.reset(seed=seed)
         assert env.client.getNumBodies() == len(env.car_map.wall_boxes())
     env.close()

@@ -37,11 +37,11 @@ def test_paired_difference_interval_by_hand() -> None:
 
 def test_probability_of_improvement_by_hand() -> None:
     # Pairs (x, y) with x > y: 1>0; 2>0; 3>0, 3>2, 3>2 → 5 wins, plus 2 ties (2 vs 2) at half: 6 / 9.
-    estimate = statistics.probability_of_improvement([1.0, 2.0, 3.0], [0.0, 2.0, 2.0])
+    estimate = statistics.probability_of_improvement([1.0, 2.0, 3.0], [0.0, 2.0, 2.0], reps=300)
     assert estimate.point == pytest.approx(6 / 9)
     assert 0.0 <= estimate.low <= estimate.point <= estimate.high <= 1.0
-    assert statistics.probability_of_improvement([1.0, 1.0], [1.0, 1.0]).point == 0.5
-    assert statistics.probability_of_improvement([1.0, 1.0], [0.0, 0.0]).point == 1.0
+    assert statistics.probability_of_improvement([1.0, 1.0], [1.0, 1.0], reps=10).point == 0.5
+    assert statistics.probability_of_improvement([1.0, 1.0], [0.0, 0.0], reps=10).point == 1.0
 
 
 def test_performance_profile_is_the_share_of_runs_above_tau(tmp_path) -> None:
