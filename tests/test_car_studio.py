@@ -13,10 +13,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from stable_baselines3 import A2C
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from envs.car.car_maps import builtin_map, load_map, save_png
 from envs.car.sonar_car import SonarCarEnv
-from sb3_selfreflect.studio.car_models import find_vec_normalize, load_car_model
+from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
 from sb3_selfreflect.studio.car_studio import CarStudio, StudioError
 from sb3_selfreflect.studio.server import CarStudioServer
 from tests.local_servers import headless_chromium
@@ -149,6 +150,78 @@ def test_models_the_studio_cannot_drive_are_named(tmp_path: Path, cartpole_model
         with pytest.raises(StudioError, match=r"Discrete\(2\).*another world"):
             studio.load_model(str(cartpole_model), "a2c")
         assert studio.model is None
+    finally:
+        studio.stop()
+
+
+def _bare_car(folder: Path, **env_kwargs: Any) -> CarModel:
+    """An untrained A2C car with saved normalisation statistics, as :func:`load_car_model` returns one."""
+    venv = VecNormalize(DummyVecEnv([lambda: SonarCarEnv(**env_kwargs)]))
+    venv.reset()
+    for _ in range(50):
+        venv.step(np.array([venv.action_space.sample()]))
+    venv.save(str(folder / "vecnormalize.pkl"))
+    model = A2C("MlpPolicy", venv, seed=0, device="cpu")
+    venv.close()
+    return CarModel(
+        model,
+        "a2c",
+        "SonarCar-v0",
+        folder / "car.zip",
+        dict(normalize=True, normalize_kwargs={}),
+        str(folder),
+        dict(env_kwargs),
+    )
+
+
+def test_maps_are_checked_for_the_models_car(tmp_path: Path) -> None:
+    # A 0.5 m gap in a wall across the arena: wide enough for the default car, not for a 0.4 m one.
+    open_map = builtin_map("open")
+    gap = type(open_map)(
+        open_map.size,
+        ((4.0, 0.0, 4.0, 2.75, 0.1), (4.0, 3.25, 4.0, 6.0, 0.1)),
+        (),
+        open_map.start,
+        open_map.target,
+    )
+    png = save_png(gap, tmp_path / "gap.png").read_bytes()
+    for studio in (CarStudio("open"), CarStudio("open", model=_bare_car(tmp_path, car_radius=0.4))):
+        try:
+            if studio.model is None:
+                assert "accepted" in studio.submit_map(png)
+            else:
+                with pytest.raises(StudioError, match=r"cannot be reached.*0\.80 m wide"):
+                    studio.submit_map(png)
+        finally:
+            studio.stop()
+
+
+def test_the_car_drives_greedily_and_keeps_its_normalisation_across_edits(tmp_path: Path) -> None:
+    car = _bare_car(tmp_path)
+    frames: list[np.ndarray] = []
+    studio = CarStudio("obstacles", model=car, publish=frames.append, step_seconds=0.001)
+    # What the studio shows is what the model's greedy actions do in its world.
+    venv = car.make_env(studio.map_file)
+    observation, expected = venv.reset(), [venv.env_method("top_down")[0]]
+    for _ in range(15):
+        observation, *_ = venv.step(car.model.predict(observation, deterministic=True)[0])
+        expected.append(venv.env_method("top_down")[0])
+    venv.close()
+    try:
+        shown = len(frames) - 1  # the first map's still picture, then the episode
+        studio.start()
+        until(lambda: len(frames) >= shown + len(expected), what="the car's steps")
+    finally:
+        studio.stop()
+    assert all(np.array_equal(a, b) for a, b in zip(frames[shown:], expected))
+    # Statistics the studio's training learnt stay with the car when the map changes.
+    studio = CarStudio("open", model=car)
+    try:
+        learnt = find_vec_normalize(studio._venv)  # type: ignore[arg-type]
+        learnt.obs_rms.mean = np.full_like(learnt.obs_rms.mean, 0.123)  # type: ignore[union-attr]
+        studio.load_map("obstacles")
+        kept = find_vec_normalize(studio._venv)  # type: ignore[arg-type]
+        assert kept is not learnt and np.allclose(kept.obs_rms.mean, 0.123)  # type: ignore[union-attr]
     finally:
         studio.stop()
 

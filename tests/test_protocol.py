@@ -8,13 +8,18 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 import yaml
+from stable_baselines3.common.monitor import Monitor
+from tqdm import tqdm
 
 from envs.homing.reflex import Reflex
 from envs.homing.visual_homing import shows_home_poster
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
 from sb3_selfreflect.experiments.protocol import (
     ProtocolConfig,
+    cooldown,
+    copy_decisions,
     protocol_record,
     protocol_world,
     run_protocol,
@@ -56,6 +61,42 @@ def test_protocol_writes_records_stages_figures_and_logs(tmp_path, capsys, algo:
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
     table = format_table([EpisodeRecord.from_dict(r) for r in records], result["stages"], result["seconds"])
     assert "stage 3: cool-down" in table and table.count("\n") >= 8
+
+
+def test_the_models_decisions_go_on_the_training_records() -> None:
+    records = [EpisodeRecord(i, 10, 0.0, False, False, True) for i in range(3)]
+    history = [
+        EpisodeRecord(i, 10, 0.0, False, False, True, decision=d) for i, d in enumerate(["reflect", None, "rewind"])
+    ]
+    copy_decisions(records, history)
+    assert [r.decision for r in records] == ["reflect", None, "rewind"]
+    with pytest.raises(ValueError, match="recorded episodes \\[0, 1, 2\\], the model \\[0, 1\\]"):
+        copy_decisions(records, history[:2])
+
+
+def test_the_cooldown_acts_greedily_and_does_not_learn() -> None:
+    acted: list[tuple[np.ndarray, int]] = []
+
+    class Watch(gym.Wrapper):
+        def reset(self, **kwargs):
+            self.seen, info = super().reset(**kwargs)
+            return self.seen, info
+
+        def step(self, action):
+            acted.append((self.seen, int(action)))
+            self.seen, *rest = super().step(action)
+            return self.seen, *rest
+
+    env = Monitor(Watch(gym.make("GridHoming-v0", max_episode_steps=30)))
+    model = SelfReflectAC(
+        "BlendedPolicy", env, seed=0
+    )  # untrained: ε = 1, a sampled action is mostly not the greedy one
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    records = cooldown(model, env, 3, first_index=7, progress=tqdm(disable=True))
+    assert [(r.index, r.learned) for r in records] == [(7, False), (8, False), (9, False)]
+    assert sum(r.length for r in records) == len(acted)
+    assert all(model.predict(seen, deterministic=True)[0] == action for seen, action in acted)
+    assert all(th.equal(a, b) for a, b in zip(before, model.policy.parameters()))
 
 
 def test_stage_summary_follows_the_papers_split() -> None:

@@ -12,6 +12,7 @@ import gymnasium as gym
 import local_servers
 import optuna
 import pytest
+import torch as th
 import yaml
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 
@@ -132,18 +133,20 @@ def two_workers_share_one_study(tmp_path: Path, storage: str) -> None:
 def test_optimize_two_workers_share_one_study(tmp_path) -> None:
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     two_workers_share_one_study(tmp_path, storage)
-    # Train with trial 0's hyperparameters (rl-zoo3 alone ignores --trial-id 0 and uses the YAML's).
+    # Train with trial 0's hyperparameters (rl-zoo3 alone ignores --trial-id 0 and uses the YAML's),
+    # the command line's --hyperparams over them.
     first = optuna.load_study(study_name="shared", storage=storage).trials[0].params
     run = cli(
         "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
         "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "trained",
-        "--storage", storage, "--study-name", "shared", "--trial-id", "0", cwd=tmp_path,
+        "--storage", storage, "--study-name", "shared", "--trial-id", "0", "--hyperparams", "kappa:40.0", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
     assert "Loading from Optuna study" in run.stdout
     saved = yaml.unsafe_load((tmp_path / "trained/selfreflect_ac/GridHoming-v0_1/GridHoming-v0/config.yml").read_text())
     assert dict(saved)["learning_rate"] == first["learning_rate"]
     assert dict(saved)["gamma"] == pytest.approx(1 - first["one_minus_gamma"])
+    assert dict(saved)["kappa"] == 40.0 != first["kappa"]
 
 
 def test_optimize_two_workers_share_one_study_on_postgresql(tmp_path) -> None:
@@ -212,12 +215,16 @@ def test_unknown_command_and_debug_tracebacks(tmp_path) -> None:
 
 def test_the_sampler_searches_the_defaults_space_and_builds_a_model() -> None:
     from sb3_selfreflect import SelfReflectAC
-    from sb3_selfreflect.experiments.zoo import sample_selfreflect_ac_params
+    from sb3_selfreflect.experiments.zoo import NET_ARCHS, sample_selfreflect_ac_params
 
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     for _ in range(5):
-        params = sample_selfreflect_ac_params(study.ask(), n_actions=4, n_envs=1, additional_args={})
+        trial = study.ask()
+        params = sample_selfreflect_ac_params(trial, n_actions=4, n_envs=1, additional_args={})
         assert {"trace_mode", "beta_rule", "actor_learning_rate"}.isdisjoint(params)
-        assert 0.8 < params["gamma"] < 1.0 and params["policy_kwargs"]["net_arch"] in ([], [64, 64], [256, 256])
+        assert params["gamma"] == pytest.approx(1 - trial.params["one_minus_gamma"]) and 0.8 < params["gamma"] < 1.0
+        assert params["policy_kwargs"]["net_arch"] == NET_ARCHS[trial.params["net_arch"]]
         model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0"), **params)
         assert model.kappa == params["kappa"] and model.trace_mode == "accumulating"
+        hidden = [layer.out_features for layer in model.policy.actor_net if isinstance(layer, th.nn.Linear)][:-1]
+        assert hidden == NET_ARCHS[trial.params["net_arch"]]

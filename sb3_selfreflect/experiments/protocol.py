@@ -162,6 +162,21 @@ def protocol_record(index: int, info: dict[str, Any], truncated: bool, **kwargs:
     return record
 
 
+def copy_decisions(records: list[EpisodeRecord], history: list[EpisodeRecord]) -> None:
+    """
+    Put SelfReflectAC's reflect/rewind decisions (its ``episode_history``) on the protocol's
+    training records, in place: the callback decides after the recorder has written an episode.
+
+    :raises ValueError: when the two lists do not hold the same episodes
+    """
+    if [r.index for r in records] != [e.index for e in history]:
+        raise ValueError(
+            f"the protocol recorded episodes {[r.index for r in records]}, the model {[e.index for e in history]}"
+        )
+    for record, episode in zip(records, history):
+        record.decision = episode.decision
+
+
 def show_episode(progress: tqdm, record: EpisodeRecord) -> None:
     """Advance the progress bar by one episode and show how it ended."""
     progress.update(1)
@@ -276,8 +291,7 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     )
     records = recorder.records
     if isinstance(model, SelfReflectAC):
-        for record, episode in zip(records, model.episode_history):
-            record.decision = episode.decision
+        copy_decisions(records, model.episode_history)
     model.save(out / "model.zip")
     trained = time.perf_counter()
     records += cooldown(model, env, config.cooldown_episodes, len(records), progress)

@@ -60,7 +60,8 @@ class CarStudio:
         self.model: CarModel | None = None
         self._venv: VecEnv | None = None
         self._still: SonarCarEnv | None = None
-        # The driving episode: the last observation, the recurrent state (None for a feed-forward policy).
+        # The driving episode: the last observation, the recurrent state (None for a feed-forward policy), and
+        # which worlds start an episode (a recurrent policy resets its state there).
         self._observation: Any = None
         self._lstm: Any = None
         self._starts = np.ones(1, bool)
@@ -283,7 +284,6 @@ class CarStudio:
     def _restart(self) -> None:
         assert self._venv is not None
         self._observation = self._venv.reset()
-        self._lstm = None
         self._starts = np.ones(self._venv.num_envs, bool)
         with self._lock:
             self._state.update(step=0, episode=self._state["episode"] + 1)
