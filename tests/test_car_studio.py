@@ -196,7 +196,7 @@ def test_maps_are_checked_for_the_models_car(tmp_path: Path) -> None:
             studio.stop()
 
 
-def test_the_car_drives_greedily_and_keeps_its_normalisation_across_edits(tmp_path: Path) -> None:
+def test_the_car_drives_greedily_restarts_on_an_edit_and_keeps_its_normalisation(tmp_path: Path) -> None:
     car = _bare_car(tmp_path)
     frames: list[np.ndarray] = []
     studio = CarStudio("obstacles", model=car, publish=frames.append, step_seconds=0.001)
@@ -219,7 +219,9 @@ def test_the_car_drives_greedily_and_keeps_its_normalisation_across_edits(tmp_pa
     try:
         learnt = find_vec_normalize(studio._venv)  # type: ignore[arg-type]
         learnt.obs_rms.mean = np.full_like(learnt.obs_rms.mean, 0.123)  # type: ignore[union-attr]
+        episode = studio.state()["episode"]
         studio.load_map("obstacles")
+        assert studio.state()["episode"] == episode + 1 and studio.state()["step"] == 0  # an edit restarts
         kept = find_vec_normalize(studio._venv)  # type: ignore[arg-type]
         assert kept is not learnt and np.allclose(kept.obs_rms.mean, 0.123)  # type: ignore[union-attr]
     finally:
