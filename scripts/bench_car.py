@@ -86,7 +86,8 @@ def evaluate(
     """
     Success, one episode per map, through the training pipeline with its normalisation frozen (and
     its frame stack, and the policy's memory, reset per map); ``deterministic=False`` samples the
-    actions, as rl-zoo3's ``enjoy`` does for on-policy algorithms.
+    actions, as rl-zoo3's ``enjoy --stochastic`` does (``enjoy`` alone acts deterministically, but on
+    Atari and MiniGrid).
     """
     from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize, unwrap_vec_normalize
 
@@ -273,7 +274,7 @@ def parser() -> argparse.ArgumentParser:
         "--u-hyper", nargs="*", default=[], help="the U learners' hyperparameter KEY=VALUE overrides: n_steps=128"
     )
     parser.add_argument(
-        "--stochastic-eval", action="store_true", help="sampled held-out actions (enjoy's default for A2C, PPO)"
+        "--stochastic-eval", action="store_true", help="sampled held-out actions (as enjoy --stochastic)"
     )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
