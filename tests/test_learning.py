@@ -16,10 +16,11 @@ pytestmark = pytest.mark.slow
 
 # The paper's configuration needs its reward shifted into the sigmoid critic's range (step_reward);
 # the defaults learn from the world's own sparse 0/1 reward.
-# Each: hyperparameters, world, steps, the share of greedy episodes home it must reach.
-CONFIGURATIONS: dict[str, tuple[dict[str, Any], dict[str, Any], int, float]] = {
-    "paper": (paper_hyperparameters(), dict(step_reward=0.07), 5000, 0.9),
-    "defaults": ({}, {}, 10_000, 0.8),
+# Each: hyperparameters, world, steps, seeds, the share of greedy episodes home it must reach.
+CONFIGURATIONS: dict[str, tuple[dict[str, Any], dict[str, Any], int, int, float]] = {
+    "paper": (paper_hyperparameters(), dict(step_reward=0.07), 5000, 5, 0.9),
+    # A2C's share on this world over 10 seeds (docs/RESULTS.md); the defaults reach 8 of 10.
+    "defaults": ({}, {}, 10_000, 10, 0.7),
 }
 
 
@@ -28,9 +29,9 @@ CONFIGURATIONS: dict[str, tuple[dict[str, Any], dict[str, Any], int, float]] = {
 # loops by); that open gap is the benchmark's, not a test's to hide, so it is not asserted here.
 @pytest.mark.parametrize(("configuration", "with_reflection"), [("paper", False), ("paper", True), ("defaults", False)])
 def test_greedy_policy_reaches_home(configuration: str, with_reflection: bool) -> None:
-    hyperparameters, env_kwargs, steps, share = CONFIGURATIONS[configuration]
+    hyperparameters, env_kwargs, steps, seeds, share = CONFIGURATIONS[configuration]
     successes, lengths = [], []
-    for seed in range(5):
+    for seed in range(seeds):
         model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0", **env_kwargs), seed=seed, **hyperparameters)
         model.learn(steps, callback=SelfReflectionCallback() if with_reflection else None)
         _, episode_lengths = evaluate_policy(

@@ -17,7 +17,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 import envs  # noqa: F401  (registers the ids)
-from sb3_selfreflect import BlendedPolicy, SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect import BlendedPolicy, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
 GRID = dict(step_reward=0.07)
 
@@ -28,6 +28,11 @@ def grid(**kwargs) -> gym.Env:
 
 def parameters(model: SelfReflectAC) -> np.ndarray:
     return th.cat([p.detach().reshape(-1) for p in model.policy.parameters()]).numpy().copy()
+
+
+def policy_state(policy: BlendedPolicy) -> np.ndarray:
+    """The weights and the feature statistics, as one float64 vector."""
+    return th.cat([v.detach().reshape(-1).double() for v in policy.state_dict().values()]).numpy().copy()
 
 
 def test_non_default_kwargs_and_hidden_layers_run_and_parse_their_schedules() -> None:
@@ -170,6 +175,8 @@ def test_save_load_predicts_and_continues_identically(tmp_path) -> None:
             np.testing.assert_array_equal(
                 getattr(getattr(model, trace), tensor).numpy(), getattr(getattr(loaded, trace), tensor).numpy()
             )
+    np.testing.assert_array_equal(policy_state(model.averaged_policy), policy_state(loaded.averaged_policy))
+    assert loaded.n_averaged == model.n_averaged == 1234
     assert loaded.episode_history == model.episode_history
     assert loaded.exploration_rate == model.exploration_rate
     assert loaded._total_timesteps == model._total_timesteps and loaded.num_timesteps == model.num_timesteps
@@ -187,6 +194,58 @@ def test_save_load_predicts_and_continues_identically(tmp_path) -> None:
             each.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
     assert [e.length for e in loaded.episode_history] == [e.length for e in model.episode_history]
     np.testing.assert_array_equal(parameters(model), parameters(loaded))
+    np.testing.assert_array_equal(policy_state(model.averaged_policy), policy_state(loaded.averaged_policy))
+
+
+def test_predict_acts_with_the_polynomial_decay_average_of_the_learning_policy() -> None:
+    share = 0.25
+    model = SelfReflectAC("BlendedPolicy", grid(slip_prob=0.2), seed=1, average_share=share)
+    learning = []
+
+    class Record(BaseCallback):
+        def _on_step(self) -> bool:
+            learning.append(policy_state(self.model.policy))
+            return True
+
+    model.learn(400, callback=Record())
+    # A_n = A_{n-1} + (w_n - A_{n-1}) (1 + η) / (n + η), 1 + η = 1 / share: the first update replaces A.
+    average = np.zeros_like(learning[0])
+    for n, state in enumerate(learning, start=1):
+        average += (state - average) * (1 / share) / (n + 1 / share - 1)
+    assert model.n_averaged == 400
+    np.testing.assert_allclose(policy_state(model.averaged_policy), average, rtol=1e-5, atol=1e-6)
+    assert np.abs(average - learning[-1]).max() > 1e-3  # the average is not the learner
+    # predict and the cool-down act with the average, and the cool-down leaves it alone.
+    with th.no_grad():
+        model.averaged_policy.actor_net[-1].bias[2] += 1e3
+    observations = np.eye(100, dtype=np.float32)
+    assert (model.predict(observations, deterministic=True)[0] == 2).all()
+    assert (model.policy.predict(observations, deterministic=True)[0] != 2).any()
+    taken = []
+
+    class Actions(BaseCallback):
+        def _on_step(self) -> bool:
+            taken.append(int(self.locals["action"]))
+            return True
+
+    cooled = policy_state(model.averaged_policy)
+    model.learning_enabled = False
+    model.learn(50, reset_num_timesteps=False, callback=Actions())
+    assert taken == [2] * 50 and model.n_averaged == 400
+    np.testing.assert_array_equal(policy_state(model.averaged_policy), cooled)
+    paper = SelfReflectAC("BlendedPolicy", grid(), **paper_hyperparameters())
+    assert paper.averaged_policy is None and paper.acting_policy is paper.policy
+
+
+def test_a_model_saved_without_an_average_starts_it_from_its_policy(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, average_share=None)
+    model.learn(300)
+    model.save(tmp_path / "plain.zip")
+    loaded = SelfReflectAC.load(tmp_path / "plain.zip", average_share=0.05)
+    np.testing.assert_array_equal(policy_state(loaded.averaged_policy), policy_state(model.policy))
+    observations = np.eye(100, dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(observations, True)[0], model.predict(observations, True)[0])
+    assert SelfReflectAC.load(tmp_path / "plain.zip").average_share is None  # as saved
 
 
 def test_load_with_overrides_rebuilds_the_schedules(tmp_path) -> None:
@@ -247,6 +306,8 @@ def test_bad_spaces_and_settings_are_named() -> None:
         (dict(trace_lambda=-0.1), "trace_lambda=-0.1"),
         (dict(lambda_max=1.5), "lambda_max=1.5"),
         (dict(kappa=0.0), "kappa=0.0"),
+        (dict(average_share=0.0), "average_share=0.0"),
+        (dict(average_share=1.5), "average_share=1.5"),
         (dict(rho=0.0), "rho=0.0"),
         (dict(exploration_final_eps=-1.0), "exploration_final_eps"),
         (dict(learning_rate=-0.1), "learning_rate=-0.1"),

@@ -226,5 +226,6 @@ def test_the_sampler_searches_the_defaults_space_and_builds_a_model() -> None:
         assert params["policy_kwargs"]["net_arch"] == NET_ARCHS[trial.params["net_arch"]]
         model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0"), **params)
         assert model.kappa == params["kappa"] and model.trace_mode == "accumulating"
+        assert model.average_share == trial.params["average_share"] and model.averaged_policy is not None
         hidden = [layer.out_features for layer in model.policy.actor_net if isinstance(layer, th.nn.Linear)][:-1]
         assert hidden == NET_ARCHS[trial.params["net_arch"]]

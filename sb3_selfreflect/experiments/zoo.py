@@ -40,7 +40,8 @@ def sample_selfreflect_ac_params(
     """
     Optuna sampler of SelfReflectAC's hyperparameters (rl-zoo3's sampler signature), around the
     constructor's defaults: accumulating traces cut on exploration, the l2 overshoot bound, one
-    step size (the unit head's critic learns nothing, so the actor's is the one that acts). The
+    step size (the unit head's critic learns nothing, so the actor's is the one that acts), the
+    averaged policy's share. The
     paper's configuration (conjugate traces, β rules, a separate actor step) is not searched:
     ``docs/ALGORITHM.md`` measured it.
 
@@ -58,6 +59,7 @@ def sample_selfreflect_ac_params(
         "exploration_fraction": trial.suggest_float("exploration_fraction", 0.05, 0.8),
         "exploration_final_eps": trial.suggest_float("exploration_final_eps", 0.0, 0.2),
         "net_arch": trial.suggest_categorical("net_arch", ["none", "small", "medium"]),
+        "average_share": trial.suggest_float("average_share", 0.01, 0.3, log=True),
     }
     trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
     return convert_selfreflect_ac_params(sampled)

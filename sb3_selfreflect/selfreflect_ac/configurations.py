@@ -29,6 +29,7 @@ PAPER_HYPERPARAMETERS: dict[str, Any] = dict(
     scale_rewards=False,
     kappa=None,
     exploration_initial_eps=0.3,
+    average_share=None,
 )
 
 

@@ -1,5 +1,6 @@
 """SelfReflectAC: the self-reflective blended actor-critic, trained online with two eligibility traces."""
 
+import copy
 import sys
 import time
 import warnings
@@ -67,8 +68,9 @@ class SelfReflectAC(BaseAlgorithm):
     The defaults are Watkins's Q(λ) in the blended network: linear action values Q(i) behind two
     hidden layers, a critic unit that reads the winner with a fixed weight (V = Q(a)), accumulating
     traces cut when exploration leaves the winner, rewards scaled down by the spread of the return,
-    and a bounded step. The paper's configuration (sigmoid units, a sigmoid critic over all of
-    them, conjugate traces) is ``SelfReflectAC("BlendedPolicy", env, **paper_hyperparameters())``.
+    a bounded step, and a running average of the policy that :meth:`predict` acts with. The
+    paper's configuration (sigmoid units, a sigmoid critic over all of them, conjugate traces, no
+    average) is ``SelfReflectAC("BlendedPolicy", env, **paper_hyperparameters())``.
     ``docs/ALGORITHM.md`` has both and the measurements behind them.
 
     :param policy: the policy: ``"BlendedPolicy"`` or a :class:`BlendedPolicy` subclass
@@ -98,6 +100,12 @@ class SelfReflectAC(BaseAlgorithm):
         episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
     :param exploration_initial_eps: initial ε of the ε-greedy exploration
     :param exploration_final_eps: final ε
+    :param average_share: :meth:`predict` acts with a running average of the policy (its weights
+        and feature statistics) over about this share of the updates so far: polynomial-decay
+        averaging, A ← A + (w − A) (1 + η) / (n + η) after update n with 1 + η = 1 / share
+        (Shamir & Zhang, 2013), which averages out the noise that one-sample updates carry in a
+        stochastic world. Learning, reflection and rewind change the learning parameters only; the
+        average follows them. ``None``: :meth:`predict` acts with the learning parameters (the paper)
     :param learning_enabled: learn online; ``False`` is the paper's cool-down: greedy actions, no
         updates, no reflection, episodes still recorded
     :param cooldown_learning_traces: with ``learning_enabled=False``, still compute each step's
@@ -138,6 +146,7 @@ class SelfReflectAC(BaseAlgorithm):
         exploration_episodes: int | None = None,
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
+        average_share: float | None = 0.05,
         learning_enabled: bool = True,
         cooldown_learning_traces: bool = False,
         success_key: str | None = "is_success",
@@ -185,12 +194,14 @@ class SelfReflectAC(BaseAlgorithm):
         self.exploration_episodes = exploration_episodes
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
+        self.average_share = average_share
         self.learning_enabled = learning_enabled
         self.cooldown_learning_traces = cooldown_learning_traces
         self.success_key = success_key
         self.exploration_rate = exploration_initial_eps
         self.episode_history: list[EpisodeRecord] = []
         self.n_reflected = 0
+        self.n_averaged = 0  # updates in the average (average_share)
         self.n_rewound = 0
         self._rng = np.random.default_rng(seed)
         # predict(deterministic=False) draws from its own generator: evaluating never changes training.
@@ -221,6 +232,8 @@ class SelfReflectAC(BaseAlgorithm):
                 raise ValueError(f"{name}={value!r} is out of range: it must lie in [0, 1]")
         if not self.rho > 0:
             raise ValueError(f"rho={self.rho!r} must be > 0 (rewind divides by it)")
+        if self.average_share is not None and not 0.0 < self.average_share <= 1.0:
+            raise ValueError(f"average_share={self.average_share!r} must lie in (0, 1] (or None: no averaging)")
         if self.kappa is not None and not self.kappa > 0:
             raise ValueError(f"kappa={self.kappa!r} must be > 0 (or None: no overshoot bound)")
         if self.exploration_episodes is not None and not (
@@ -253,9 +266,38 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
+        self.averaged_policy = copy.deepcopy(self.policy) if self.average_share is not None else None
+        # The tensors the average moves, and the learning ones it moves towards (views of both modules).
+        pairs = (
+            []
+            if self.averaged_policy is None
+            else [
+                (average, online)
+                for average, online in zip(
+                    self.averaged_policy.state_dict().values(), self.policy.state_dict().values()
+                )
+                if average.is_floating_point()
+            ]
+        )
+        self._averaging = ([average for average, _ in pairs], [online for _, online in pairs])
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """
+        SB3's, but a model saved without an average (``average_share=None``, or saved before the
+        option existed) loaded with one starts its average from its policy: it acts as it did.
+        """
+        params = load_path_or_dict
+        if isinstance(params, dict) and self.averaged_policy is not None and "averaged_policy" not in params:
+            params = {**params, "averaged_policy": params["policy"]}
+        super().set_parameters(params, exact_match, device)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_critic_params", "_actor_params", "_chain"]
+        return [*super()._excluded_save_params(), "_critic_params", "_actor_params", "_chain", "_averaging"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         trace_tensors = [
@@ -263,7 +305,8 @@ class SelfReflectAC(BaseAlgorithm):
             for trace in ("critic_trace", "actor_trace")
             for tensor in ("trace", "prev_gradient", "prev_direction")
         ]
-        return ["policy"], [*trace_tensors, "critic_learning_trace", "actor_learning_trace"]
+        policies = ["policy"] if self.averaged_policy is None else ["policy", "averaged_policy"]
+        return policies, [*trace_tensors, "critic_learning_trace", "actor_learning_trace"]
 
     # --- acting -----------------------------------------------------------------------------
 
@@ -275,7 +318,8 @@ class SelfReflectAC(BaseAlgorithm):
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """
-        The winner of the actor layer, or with probability ε (``deterministic=False``) a random action.
+        The winner of the actor layer of :attr:`acting_policy`, or with probability ε
+        (``deterministic=False``) a random action.
 
         :param observation: the input observation (one or a batch)
         :param state: unused (no recurrent state)
@@ -283,7 +327,7 @@ class SelfReflectAC(BaseAlgorithm):
         :param deterministic: greedy: always the winner
         :return: the action(s) and ``None``
         """
-        actions, state = self.policy.predict(observation, state, episode_start, deterministic)
+        actions, state = self.acting_policy.predict(observation, state, episode_start, deterministic)
         if not deterministic:
             n_actions = self.policy.n_actions
             rng = self._predict_rng
@@ -294,6 +338,22 @@ class SelfReflectAC(BaseAlgorithm):
                 explore = rng.random(len(actions)) < self.exploration_rate
                 actions = np.where(explore, rng.integers(n_actions, size=len(actions)), actions)
         return actions, state
+
+    @property
+    def acting_policy(self) -> BlendedPolicy:
+        """The policy :meth:`predict` and the cool-down act with: the average (``average_share``), or the learner."""
+        return self.policy if self.averaged_policy is None else self.averaged_policy
+
+    def _update_average(self) -> None:
+        """One step of the polynomial-decay average towards the learning policy, after an applied update."""
+        if not self._averaging[0]:
+            return
+        self.n_averaged += 1
+        eta_plus_one = 1.0 / self.average_share  # type: ignore[operator]  # _averaging is empty without it
+        rate = eta_plus_one / (self.n_averaged + eta_plus_one - 1.0)
+        with th.no_grad():
+            # One call for all the tensors (torch.optim's multi-tensor path): a loop of lerp_ cost 2x.
+            th._foreach_lerp_(*self._averaging, rate)
 
     def _obs_tensor(self, observation: Any) -> th.Tensor:
         """One observation, or a batch of one, as the policy's input tensor."""
@@ -360,7 +420,7 @@ class SelfReflectAC(BaseAlgorithm):
             action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor, learning)
         else:
             with th.no_grad():
-                action = int(self.policy.winners(self.policy.q_values(obs_tensor)).item())
+                action = int(self.acting_policy.winners(self.acting_policy.q_values(obs_tensor)).item())
 
         new_obs, rewards, dones, infos = self.env.step(np.array([action]))
         self.num_timesteps += 1
@@ -376,6 +436,8 @@ class SelfReflectAC(BaseAlgorithm):
             next_tensor = None if next_obs is None else self._obs_tensor(next_obs)
             td_error = learned_reward + self.gamma * self._value(next_tensor) - value
             self._update(critic_gradient, actor_gradient, td_error, apply=learning)
+            if learning:
+                self._update_average()
             if self.record_chain:
                 bumped = bool(info.get("collided", False))
                 self._chain.append(Transition(obs_tensor, action, learned_reward, next_tensor, bumped))
