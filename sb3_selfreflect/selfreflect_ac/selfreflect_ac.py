@@ -201,8 +201,8 @@ class SelfReflectAC(BaseAlgorithm):
         self.exploration_rate = exploration_initial_eps
         self.episode_history: list[EpisodeRecord] = []
         self.n_reflected = 0
-        self.n_averaged = 0  # updates in the average (average_share)
         self.n_rewound = 0
+        self.n_averaged = 0  # updates in the average (average_share)
         self._rng = np.random.default_rng(seed)
         # predict(deterministic=False) draws from its own generator: evaluating never changes training.
         self._predict_rng = np.random.default_rng(None if seed is None else seed + 1)
@@ -267,19 +267,13 @@ class SelfReflectAC(BaseAlgorithm):
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
         self.averaged_policy = copy.deepcopy(self.policy) if self.average_share is not None else None
-        # The tensors the average moves, and the learning ones it moves towards (views of both modules).
-        pairs = (
-            []
-            if self.averaged_policy is None
-            else [
-                (average, online)
-                for average, online in zip(
-                    self.averaged_policy.state_dict().values(), self.policy.state_dict().values()
-                )
-                if average.is_floating_point()
-            ]
-        )
-        self._averaging = ([average for average, _ in pairs], [online for _, online in pairs])
+        # The tensors the average moves, and the learning ones it moves towards (detached views of both).
+        self._averaging: tuple[list[th.Tensor], list[th.Tensor]] = ([], [])
+        if self.averaged_policy is not None:
+            for average, online in zip(self.averaged_policy.state_dict().values(), self.policy.state_dict().values()):
+                if average.is_floating_point():
+                    self._averaging[0].append(average)
+                    self._averaging[1].append(online)
 
     def set_parameters(
         self,
@@ -346,14 +340,13 @@ class SelfReflectAC(BaseAlgorithm):
 
     def _update_average(self) -> None:
         """One step of the polynomial-decay average towards the learning policy, after an applied update."""
-        if not self._averaging[0]:
+        if self.average_share is None:
             return
         self.n_averaged += 1
-        eta_plus_one = 1.0 / self.average_share  # type: ignore[operator]  # _averaging is empty without it
+        eta_plus_one = 1.0 / self.average_share
         rate = eta_plus_one / (self.n_averaged + eta_plus_one - 1.0)
-        with th.no_grad():
-            # One call for all the tensors (torch.optim's multi-tensor path): a loop of lerp_ cost 2x.
-            th._foreach_lerp_(*self._averaging, rate)
+        # One call for all the tensors (torch.optim's multi-tensor path): a loop of lerp_ cost 2x.
+        th._foreach_lerp_(*self._averaging, rate)
 
     def _obs_tensor(self, observation: Any) -> th.Tensor:
         """One observation, or a batch of one, as the policy's input tensor."""
