@@ -1,7 +1,7 @@
 """
 One SelfReflectAC run on a task of bench_general.py, traced every 10 % of its steps: ε, episodes,
 mean training return of the last 50 episodes, mean |δ|, the critic's w and b, V and Q at the
-start state, reflect/rewind counts and whether the greedy policy succeeds.
+start state, reflect/rewind counts and the greedy success rate (the benchmark's evaluation).
 
     python scripts/diagnose_general.py FrozenLake-4x4 --seed 0 --kwargs '{"kappa": 2.0}'
 """
@@ -12,7 +12,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import torch as th
-from bench_general import TASKS, greedy_success
+from bench_general import TASKS, greedy_rate
 from stable_baselines3.common.callbacks import BaseCallback
 
 import envs  # noqa: F401  (registers GridHoming-v0)
@@ -45,7 +45,7 @@ class Trace(BaseCallback):
             f"w {np.round(policy.critic_net.weight.detach().numpy().ravel(), 2)} "
             f"b {None if bias is None else round(bias, 2)} V0 {value:.2f} Q0 {np.round(q, 3)} "
             f"reflected {model.n_reflected} rewound {model.n_rewound} "
-            f"greedy {greedy_success(model, self.eval_env, self.task)}",
+            f"greedy success {greedy_rate(model, self.eval_env, self.task):.2f}",
             flush=True,
         )
         return True
@@ -61,7 +61,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     task = TASKS[args.task]
-    env, eval_env = (gym.make(task.env_id, **task.env_kwargs) for _ in range(2))
+    env, eval_env = task.make(), task.make()
     model = SelfReflectAC("BlendedPolicy", env, seed=args.seed, **args.kwargs)
     callbacks: list[BaseCallback] = [Trace(task.steps // 10, eval_env, args.task)]
     if not args.no_reflection:

@@ -1,6 +1,7 @@
 """The package's layers (envs → library → vision → experiments) and its one source of defaults."""
 
 import ast
+import importlib.util
 import inspect
 import subprocess
 import sys
@@ -98,3 +99,13 @@ def test_the_visual_homing_yaml_entry_is_the_protocols_selfreflect_ac() -> None:
     entry = yaml.safe_load((ROOT / "zoo_configs" / "selfreflect_ac.yml").read_text())["VisualHoming-v0"]
     hyperparameters = {k: v for k, v in entry.items() if k not in ZOO_KEYS}
     assert hyperparameters == {**SELFREFLECT_PRESET, "exploration_episodes": ProtocolConfig().training_episodes}
+
+
+@pytest.mark.parametrize("script", sorted((ROOT / "scripts").glob("*.py")), ids=lambda path: path.name)
+def test_every_script_imports(script: Path, monkeypatch) -> None:
+    # A script's own imports are checked by nothing else until someone runs it (a renamed function
+    # of bench_general.py once broke diagnose_general.py); their main() runs only as __main__.
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    spec = importlib.util.spec_from_file_location(f"script_{script.stem}", script)
+    assert spec is not None and spec.loader is not None
+    spec.loader.exec_module(importlib.util.module_from_spec(spec))

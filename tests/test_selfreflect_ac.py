@@ -248,6 +248,23 @@ def test_a_model_saved_without_an_average_starts_it_from_its_policy(tmp_path) ->
     assert SelfReflectAC.load(tmp_path / "plain.zip").average_share is None  # as saved
 
 
+def test_a_model_saved_with_an_average_loads_without_one(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
+    model.learn(300)
+    model.save(tmp_path / "averaged.zip")
+    loaded = SelfReflectAC.load(tmp_path / "averaged.zip", average_share=None)
+    assert loaded.averaged_policy is None and loaded.acting_policy is loaded.policy
+    np.testing.assert_array_equal(parameters(loaded), parameters(model))
+    # set_parameters from a file leaves out, or starts, the average as load does.
+    plain = SelfReflectAC("BlendedPolicy", grid(), seed=1, average_share=None)
+    plain.set_parameters(str(tmp_path / "averaged.zip"))
+    np.testing.assert_array_equal(parameters(plain), parameters(model))
+    averaged = SelfReflectAC("BlendedPolicy", grid(), seed=1)
+    plain.save(tmp_path / "plain.zip")
+    averaged.set_parameters(str(tmp_path / "plain.zip"))
+    np.testing.assert_array_equal(policy_state(averaged.averaged_policy), policy_state(plain.policy))
+
+
 def test_load_with_overrides_rebuilds_the_schedules(tmp_path) -> None:
     model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
     model.save(tmp_path / "m")

@@ -25,7 +25,7 @@ class RunningMeanVar(nn.Module):
         self.register_buffer("count", th.zeros((), dtype=th.float64))
         self.register_buffer("mean", th.zeros(shape, dtype=th.float64))
         self.register_buffer("m2", th.zeros(shape, dtype=th.float64))
-        self._std: dict[str, float | th.Tensor] = {}
+        self._std: tuple[tuple[int, int], th.Tensor] | None = None
 
     def update(self, sample: th.Tensor) -> None:
         """:param sample: one sample of ``shape``"""
@@ -39,9 +39,10 @@ class RunningMeanVar(nn.Module):
     @property
     def var(self) -> th.Tensor:
         """The sample variance (1 before two samples)."""
-        if self.count < 2:
+        count = float(self.count)
+        if count < 2:
             return th.ones_like(self.m2)
-        return self.m2 / (self.count - 1)
+        return self.m2 / (count - 1)
 
     def std(self) -> th.Tensor:
         """:return: √(variance + ε)"""
@@ -49,11 +50,12 @@ class RunningMeanVar(nn.Module):
 
     def normalize(self, x: th.Tensor) -> th.Tensor:
         """:return: (x − mean) / √(variance + ε), in the dtype of ``x``"""
-        # The standard deviation once per update (this runs twice per learning step), and after a load.
-        count = float(self.count)
-        if self._std.get("count") != count:
-            self._std.update(count=count, std=self.std())
-        return ((x - self.mean) / self._std["std"]).to(x.dtype)
+        # The standard deviation once per change of the statistics (this runs twice per learning step):
+        # every change (update, load, an average's lerp) is in place on the count and bumps its version.
+        key = (id(self.count), self.count._version)
+        if self._std is None or self._std[0] != key:
+            self._std = (key, self.std())
+        return ((x - self.mean) / self._std[1]).to(x.dtype)
 
 
 class RewardScaler:

@@ -4,7 +4,7 @@ import copy
 import sys
 import time
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any, ClassVar, Literal, NamedTuple, TypeVar
 
 import numpy as np
@@ -13,6 +13,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule, safe_mean
 from torch import nn
@@ -49,10 +50,16 @@ def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
     return th.cat([t.reshape(-1) for t in tensors]) if tensors else th.zeros(0)
 
 
-def _unflat(params: list[nn.Parameter], flat: th.Tensor) -> Iterator[tuple[nn.Parameter, th.Tensor]]:
-    """Each parameter with its piece of a flat vector, shaped like it (the inverse of :func:`_flat`)."""
-    pieces = flat.split([param.numel() for param in params])
-    return ((param, piece.view_as(param)) for param, piece in zip(params, pieces))
+def _share_one_tensor(params: list[nn.Parameter]) -> th.Tensor:
+    """
+    Make the parameters views of one flat tensor, and return it: a step on the whole group is then one
+    ``add_`` (a loop over the parameters cost ~5 % of a learning step). SB3 loads parameters in place
+    (``load_state_dict`` copies), which keeps the views.
+    """
+    flat = _flat([param.data for param in params])
+    for param, piece in zip(params, flat.split([param.numel() for param in params])):
+        param.data = piece.view_as(param)
+    return flat
 
 
 class SelfReflectAC(BaseAlgorithm):
@@ -213,6 +220,7 @@ class SelfReflectAC(BaseAlgorithm):
         # for (record_chain, set by SelfReflectionCallback), and only until the episode is decided.
         self.record_chain = False
         self._chain: list[Transition] = []
+        self._obs_cache: tuple[Any, th.Tensor] | None = None  # (an observation, its tensor)
         # Plain floats, saved with the model's data: a load replaces this one before _setup_model runs.
         self.reward_scaler = RewardScaler(self.gamma)
         if _init_setup_model:
@@ -259,8 +267,9 @@ class SelfReflectAC(BaseAlgorithm):
         self.policy = policy_class(self.observation_space, self.action_space, **self.policy_kwargs).to(self.device)
         self._critic_params = self.policy.critic_parameters()
         self._actor_params = self.policy.actor_parameters()
-        n_critic = sum(p.numel() for p in self._critic_params)
-        n_actor = sum(p.numel() for p in self._actor_params)
+        self._critic_flat = _share_one_tensor(self._critic_params)
+        self._actor_flat = _share_one_tensor(self._actor_params)
+        n_critic, n_actor = len(self._critic_flat), len(self._actor_flat)
         options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device)
         self.critic_trace = EligibilityTrace(n_critic, self.gamma, self.trace_lambda, *options)
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, *options)
@@ -283,15 +292,22 @@ class SelfReflectAC(BaseAlgorithm):
     ) -> None:
         """
         SB3's, but a model saved without an average (``average_share=None``, or saved before the
-        option existed) loaded with one starts its average from its policy: it acts as it did.
+        option existed) loaded with one starts its average from its policy: it acts as it did; and
+        one saved with an average loaded without (``load(path, average_share=None)``) leaves it out.
         """
-        params = load_path_or_dict
-        if isinstance(params, dict) and self.averaged_policy is not None and "averaged_policy" not in params:
+        if isinstance(load_path_or_dict, dict):
+            params = load_path_or_dict
+        else:
+            _, params, _ = load_from_zip_file(load_path_or_dict, device=device)
+        if self.averaged_policy is None:
+            params = {name: value for name, value in params.items() if name != "averaged_policy"}
+        elif "averaged_policy" not in params:
             params = {**params, "averaged_policy": params["policy"]}
         super().set_parameters(params, exact_match, device)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_critic_params", "_actor_params", "_chain", "_averaging"]
+        derived = ["_critic_params", "_actor_params", "_critic_flat", "_actor_flat", "_averaging", "_obs_cache"]
+        return [*super()._excluded_save_params(), *derived, "_chain"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         trace_tensors = [
@@ -407,7 +423,9 @@ class SelfReflectAC(BaseAlgorithm):
         self.exploration_rate = self._exploration_now()
         learning = self.learning_enabled
         tracing = learning or self.cooldown_learning_traces
-        obs_tensor = self._obs_tensor(self._last_obs)
+        # s_t is the last step's s_{t+1}: its tensor is reused while the observation is the same object.
+        cache = self._obs_cache
+        obs_tensor = cache[1] if cache is not None and cache[0] is self._last_obs else self._obs_tensor(self._last_obs)
 
         if tracing:
             action, value, critic_gradient, actor_gradient = self._act_with_gradients(obs_tensor, learning)
@@ -427,6 +445,8 @@ class SelfReflectAC(BaseAlgorithm):
             next_obs = None if done and not truncated else (info["terminal_observation"] if done else new_obs)
             learned_reward = self.reward_scaler.scale(reward) if self.scale_rewards else reward
             next_tensor = None if next_obs is None else self._obs_tensor(next_obs)
+            if next_tensor is not None and not done:
+                self._obs_cache = (new_obs, next_tensor)
             td_error = learned_reward + self.gamma * self._value(next_tensor) - value
             self._update(critic_gradient, actor_gradient, td_error, apply=learning)
             if learning:
@@ -500,11 +520,11 @@ class SelfReflectAC(BaseAlgorithm):
         critic_alpha, actor_alpha = self._step_sizes()
         self._update_group(
             self.critic_trace, critic_gradient, critic_alpha,
-            self._critic_params, self.critic_learning_trace, td_error, apply,
+            self._critic_flat, self.critic_learning_trace, td_error, apply,
         )  # fmt: skip
         self._update_group(
             self.actor_trace, actor_gradient, actor_alpha,
-            self._actor_params, self.actor_learning_trace, td_error, apply,
+            self._actor_flat, self.actor_learning_trace, td_error, apply,
         )  # fmt: skip
         self._n_updates += 1
         self.logger.record_mean("train/td_error", td_error)
@@ -527,18 +547,22 @@ class SelfReflectAC(BaseAlgorithm):
         trace: EligibilityTrace,
         gradient: th.Tensor,
         alpha: float,
-        params: list[nn.Parameter],
+        params: th.Tensor,
         learning_trace: th.Tensor,
         td_error: float,
         apply: bool,
     ) -> None:
-        """One parameter group's trace and step; the step goes into its learning trace in place."""
-        if not params:  # the unit head's critic: nothing to learn, and no time spent on it
+        """
+        One parameter group's trace and step; the step goes into its learning trace in place.
+
+        :param params: the group's parameters as one flat tensor (:func:`_share_one_tensor`)
+        """
+        if not len(params):  # the unit head's critic: nothing to learn, and no time spent on it
             return
         e = trace.step(gradient, td_error)
         step = (self._bounded(alpha, e, gradient) * td_error) * e
         if apply:
-            self._add_to(params, step)
+            params += step
         learning_trace += step
 
     def _bounded(self, alpha: float, trace: th.Tensor, gradient: th.Tensor) -> float:
@@ -546,17 +570,6 @@ class SelfReflectAC(BaseAlgorithm):
         if self.kappa is None:
             return alpha
         return alpha / max(1.0, alpha * self.kappa * float(trace.norm() * gradient.norm()))
-
-    @staticmethod
-    def _add_to(params: list[nn.Parameter], flat_step: th.Tensor) -> None:
-        for param, chunk in _unflat(params, flat_step):
-            param.data.add_(chunk)
-
-    @staticmethod
-    def _set(params: list[nn.Parameter], flat_values: th.Tensor) -> None:
-        # A copy, not vector_to_parameters: that would make the parameters views of flat_values.
-        for param, chunk in _unflat(params, flat_values):
-            param.data.copy_(chunk)
 
     def _check_finite(self, reward: float, observation: Any, terminal_observation: Any) -> None:
         if not np.isfinite(reward):
@@ -631,16 +644,15 @@ class SelfReflectAC(BaseAlgorithm):
     def _replay(self, sweeps: int, bumps_only: bool) -> None:
         """``sweeps`` backward sweeps of one-step TD updates over the episode's chain (or its bumps)."""
         steps = [t for t in self._chain if t.bumped] if bumps_only else self._chain
-        groups = (self._critic_params, self._actor_params)
+        groups = (self._critic_flat, self._actor_flat)
         step_sizes = self._step_sizes()
         for _ in range(sweeps):
             for step in reversed(steps):
                 value, *gradients = self._value_and_gradients(self.policy.q_values(step.obs), step.action)
                 td_error = step.reward + self.gamma * self._value(step.next_obs) - value
                 for params, gradient, alpha in zip(groups, gradients, step_sizes):
-                    if params:
-                        bounded = self._bounded(alpha, gradient, gradient)
-                        self._add_to(params, (bounded * td_error) * gradient)
+                    if len(params):
+                        params += (self._bounded(alpha, gradient, gradient) * td_error) * gradient
 
     def _decide(self, decision: Literal["reflect", "rewind"], replay_sweeps: int = 0, bumps_only: bool = False) -> None:
         if not self._decision_pending:
@@ -657,13 +669,13 @@ class SelfReflectAC(BaseAlgorithm):
             )
         with th.no_grad():
             for params, learning_trace in (
-                (self._critic_params, self.critic_learning_trace),
-                (self._actor_params, self.actor_learning_trace),
+                (self._critic_flat, self.critic_learning_trace),
+                (self._actor_flat, self.actor_learning_trace),
             ):
                 if decision == "rewind":
-                    self._set(params, (_flat([p.data for p in params]) - learning_trace) / self.rho)
+                    params.copy_((params - learning_trace) / self.rho)
                 elif not replay_sweeps:
-                    self._set(params, self.rho * _flat([p.data for p in params]) + learning_trace)
+                    params.copy_(self.rho * params + learning_trace)
                 learning_trace.zero_()
         self._replay(replay_sweeps, bumps_only)
         self._chain = []
@@ -691,8 +703,8 @@ class SelfReflectAC(BaseAlgorithm):
         self.logger.record("train/actor_learning_rate", self.actor_lr_schedule(self._current_progress_remaining))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         with th.no_grad():
-            self.logger.record("train/critic_param_norm", float(_flat(self._critic_params).norm()))
-            self.logger.record("train/actor_param_norm", float(_flat(self._actor_params).norm()))
+            self.logger.record("train/critic_param_norm", float(self._critic_flat.norm()))
+            self.logger.record("train/actor_param_norm", float(self._actor_flat.norm()))
         self.logger.record("train/critic_trace_norm", float(self.critic_trace.trace.norm()))
         self.logger.record("train/actor_trace_norm", float(self.actor_trace.trace.norm()))
         self.logger.record("reflection/reflected", self.n_reflected)
