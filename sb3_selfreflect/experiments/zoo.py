@@ -41,9 +41,8 @@ def sample_selfreflect_ac_params(
     Optuna sampler of SelfReflectAC's hyperparameters (rl-zoo3's sampler signature), around the
     constructor's defaults: accumulating traces cut on exploration, the l2 overshoot bound, one
     step size (the unit head's critic learns nothing, so the actor's is the one that acts), the
-    averaged policy's share. The
-    paper's configuration (conjugate traces, β rules, a separate actor step) is not searched:
-    ``docs/ALGORITHM.md`` measured it.
+    averaged policy's share. The paper's configuration (conjugate traces, β rules, a separate
+    actor step) is not searched: ``docs/ALGORITHM.md`` measured it.
 
     :param trial: the trial
     :param n_actions: unused
