@@ -86,6 +86,58 @@ def test_left_and_right_sonars_see_their_own_side() -> None:
     assert env.heading == pytest.approx(math.radians(20)) and obs[1] * 4 < left
 
 
+def test_more_sonars_read_their_own_directions_before_the_angle() -> None:
+    # The wall across at x = 3 (face 2.95); the car at (1, 3) heading east; borders at y = 0 and 6.
+    angles = (0.0, 45.0, -45.0, 90.0, -90.0, 180.0)
+    env = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], sonar_angles=angles, sonar_range=4.0)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.shape == (7,) and env.observation_space.contains(obs)
+    assert obs[:6] * 4 == pytest.approx([1.95, 1.95 * math.sqrt(2), 1.95 * math.sqrt(2), 3.0, 3.0, 1.0], abs=1e-3)
+    assert obs[6] == pytest.approx(0.0, abs=1e-6) and len(info["sonars"]) == 6  # the angle comes last
+    with pytest.raises(ValueError, match="at least one sonar"):
+        SonarCarEnv(sonar_angles=())
+
+
+def test_distance_and_turning_observations_are_appended_in_order() -> None:
+    env = scripted(start=(1.0, 3.0, 0.0), target=(7.0, 3.0), observe_distance=True, observe_turning=True)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.shape == (6,) and env.observation_space.contains(obs)
+    assert obs[4] == pytest.approx(6.0 / 10.0) and obs[5] == 0.0  # 6 m over the 8 x 6 map's 10 m diagonal
+    turns = [1] * 9 + [2] * 3  # 180° left, then 60° back: a net 120° left
+    for action in turns:
+        obs, *_ = env.step(action)
+        assert env.observation_space.contains(obs)
+    assert obs[5] == pytest.approx(120.0 / 720.0, abs=1e-6)  # two full turns fill the range
+    assert obs[4] == pytest.approx(env._distance / 10.0, abs=1e-6) and obs[4] > 0.6  # it drove off, turning
+    for _ in range(60):  # far past two full turns right: clipped, the heading itself unbounded
+        obs, *_ = env.step(2)
+    assert obs[5] == -1.0 and env.heading == pytest.approx(math.radians(120 - 1200))
+    obs, _ = env.reset(seed=0)
+    assert obs[5] == 0.0  # the odometry starts again each episode
+
+
+def test_depth_curriculum_deepens_the_traps_then_draws_the_familys_maps() -> None:
+    env = gym.make("SonarCarUTrap-v0", depth_curriculum=4)
+    env.reset(seed=3)
+    draws = [(env.unwrapped.car_map, int(env.unwrapped.car_map.name.split(":")[1]))]
+    for _ in range(5):
+        env.reset()
+        draws.append((env.unwrapped.car_map, int(env.unwrapped.car_map.name.split(":")[1])))
+    # The i-th episode's trap is its seed's with depth scaled by 1/4 + 3/4 * i/4, then the family's own.
+    scales = [0.25 + 0.75 * min(i / 4, 1.0) for i in range(6)]
+    assert [car_map for car_map, _ in draws] == [u_trap_map(seed, depth_scale=k) for (_, seed), k in zip(draws, scales)]
+    assert [car_map for car_map, _ in draws[4:]] == [u_trap_map(seed) for _, seed in draws[4:]]
+    shallow = [u_trap_of(u_trap_map(seed, depth_scale=0.25)).depth for seed in range(30)]
+    assert all(0.3 - 1e-9 <= d <= 0.55 + 1e-9 for d in shallow)  # a quarter of 1.2-2.2 m
+    assert u_trap_map(11, depth_scale=1.0) == u_trap_map(11)
+    with pytest.raises(ValueError, match="depth_scale=0"):
+        u_trap_map(11, depth_scale=0)
+    with pytest.raises(ValueError, match="needs map='random_u_trap'"):
+        gym.make("SonarCar-v0", map="random", depth_curriculum=10)
+    with pytest.raises(ValueError, match="map_seed=5"):
+        gym.make("SonarCarUTrap-v0", map_seed=5, depth_curriculum=10)
+
+
 @pytest.mark.parametrize("speed", [0.1, 0.5, 3.0])
 def test_driving_straight_into_a_wall_never_passes_it(speed: float) -> None:
     env = scripted(walls=[(3.0, 0.0, 3.0, 6.0, 0.1)], speed=speed, wall_mode="block")
@@ -307,7 +359,7 @@ def test_png_map_round_trip(tmp_path) -> None:
         (dict(wall_mode="bounce"), "wall_mode='bounce'"),
         (dict(speed=-1.0), "speed=-1.0"),
         (dict(turn_angle=0.0), "turn_angle=0.0"),
-        (dict(sonar_angles=(0.0, 45.0)), "three sonars"),
+        (dict(depth_curriculum=0, map="random_u_trap"), "depth_curriculum=0 must be"),
         (dict(map="missing.yaml"), "missing.yaml: does not exist"),
     ],
 )

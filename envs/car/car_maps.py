@@ -184,7 +184,7 @@ class UTrap:
         return dx * ax + dy * ay, -dx * ay + dy * ax
 
 
-def u_trap_map(seed: int, clearance: float = 0.25, other_walls: bool = True) -> CarMap:
+def u_trap_map(seed: int, clearance: float = 0.25, other_walls: bool = True, depth_scale: float = 1.0) -> CarMap:
     """
     A random U-trap: a U of random depth, width, position and orientation, open toward the start,
     with the target behind its bottom, so the straight line from the start runs into the bottom
@@ -194,7 +194,11 @@ def u_trap_map(seed: int, clearance: float = 0.25, other_walls: bool = True) -> 
     :param seed: seed of the generator (the same seed, the same map)
     :param clearance: radius the way round must admit, metres
     :param other_walls: add 0–2 random walls away from the U
+    :param depth_scale: multiplies the drawn depth (1.2–2.2 m), in (0, 1]: a shallower U from the same
+        draw, for a curriculum; 1 gives the family's map of ``seed``
     """
+    if not 0 < depth_scale <= 1:
+        raise ValueError(f"depth_scale={depth_scale!r} must lie in (0, 1]")
     rng = np.random.default_rng(seed)
     size = (8.0, 6.0)
     thickness = 0.15
@@ -202,7 +206,7 @@ def u_trap_map(seed: int, clearance: float = 0.25, other_walls: bool = True) -> 
         angle = rng.uniform(-np.pi, np.pi)
         axis = np.array([np.cos(angle), np.sin(angle)])
         across = np.array([-axis[1], axis[0]])
-        depth, width = rng.uniform(1.2, 2.2), rng.uniform(1.2, 2.4)
+        depth, width = depth_scale * rng.uniform(1.2, 2.2), rng.uniform(1.2, 2.4)
         behind, before = rng.uniform(0.5, 1.0), rng.uniform(0.8, 1.8)
         bottom = np.array([rng.uniform(0.5, size[0] - 0.5), rng.uniform(0.5, size[1] - 0.5)])
         target = bottom + behind * axis

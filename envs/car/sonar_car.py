@@ -1,4 +1,4 @@
-"""SonarCar-v0: a constant-speed car steered by its heading from A to B, sensing walls with three sonars."""
+"""SonarCar-v0: a constant-speed car steered by its heading from A to B, sensing walls with sonars."""
 
 import math
 from collections.abc import Callable
@@ -17,6 +17,8 @@ from envs.topdown import TopDownCanvas
 WALL_MODES: tuple[str, ...] = ("slow", "block")
 # Training draws random maps from these seeds; held-out evaluation maps use seeds from the top of the range.
 RANDOM_MAP_SEEDS = (0, 1_000_000)
+# The net turning that fills the observation's range (``observe_turning``): two full turns, radians.
+TURNING_SCALE = 4 * math.pi
 # Families of seeded maps: a new one each reset, or the one of ``map_seed``.
 MAP_FAMILIES: dict[str, Callable[[int], CarMap]] = {"random": random_map, "random_u_trap": u_trap_map}
 
@@ -32,9 +34,14 @@ class SonarCarEnv(gym.Env):
     ``Discrete(3)``: 0 keep the heading, 1 turn by +``turn_angle`` (left), 2 by −``turn_angle``.
 
     ## Observation Space
-    ``Box([0, 0, 0, -1], [1, 1, 1, 1], (4,), float32)``: the three sonar distances (front, left,
-    right at ``sonar_angles``) divided by ``sonar_range`` (1: nothing in range), and the signed
-    angle from the heading to the target divided by π (positive: the target is to the left).
+    ``Box([0, 0, 0, -1], [1, 1, 1, 1], (4,), float32)`` by default (the article's): the three sonar
+    distances (front, left, right at ``sonar_angles``) divided by ``sonar_range`` (1: nothing in
+    range), and the signed angle from the heading to the target divided by π (positive: the target
+    is to the left). What a real car could add, each off by default and appended in this order: more
+    sonars (one distance per entry of ``sonar_angles``, before the angle); ``observe_distance``, the
+    distance to the target divided by the map's diagonal, in [0, 1]; ``observe_turning``, the car's
+    net turning since the start (a gyro's or the steering's odometry: + left), divided by
+    ``TURNING_SCALE`` (two full turns) and clipped to [−1, 1].
 
     ## Rewards
     The article's eq. (2): ``sand_reward`` (−5) on sand; otherwise ``approach_reward`` (+1) when the
@@ -54,6 +61,10 @@ class SonarCarEnv(gym.Env):
     ``SonarCarUTrap-v0``, which blocks at walls), a new seeded map of the family each reset, drawn
     from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one), or the path of a
     ``.yaml``/``.json``/``.png`` file (see :func:`envs.car.car_maps.load_map`).
+    ``depth_curriculum=N`` (``"random_u_trap"`` drawing a new map each reset only): the U's depth
+    grows over this env's first N episodes from a quarter of the drawn depth to all of it
+    (``u_trap_map``'s ``depth_scale``), so the first traps are shallow; maps of a fixed ``map_seed``
+    (held-out evaluation) keep their full depth.
 
     ## Episode End
     Terminated within ``target_radius`` of the target (with ``alternate_targets=True`` the start
@@ -61,7 +72,7 @@ class SonarCarEnv(gym.Env):
     steps (``max_episode_steps`` at registration).
 
     ## Info
-    ``is_success`` (target reached this step), ``sonars`` (the three distances, metres, as in the
+    ``is_success`` (target reached this step), ``sonars`` (the sonar distances, metres, as in the
     observation), ``distance`` to the target, ``position``,
     ``heading``, ``on_sand``, ``touching_wall``, ``map`` (its name).
 
@@ -69,7 +80,7 @@ class SonarCarEnv(gym.Env):
     :param map_seed: seed of one fixed map of a family (``map="random"`` or ``"random_u_trap"``)
     :param speed: metres per step
     :param turn_angle: degrees per turn action
-    :param sonar_angles: degrees of the front, left and right sonars from the heading
+    :param sonar_angles: degrees of the sonars from the heading (the article's three: front, left, right)
     :param sonar_range: metres
     :param car_radius: metres, for wall contact
     :param target_radius: metres
@@ -82,6 +93,9 @@ class SonarCarEnv(gym.Env):
     :param wall_speed_factor: speed factor inside a wall (slow mode)
     :param sand_speed_factor: speed factor on sand
     :param alternate_targets: swap start and target on arrival instead of ending
+    :param observe_distance: append the distance to the target to the observation
+    :param observe_turning: append the net turning since the start to the observation
+    :param depth_curriculum: episodes over which the U-traps deepen from shallow (``None``: full depth)
     :param render_mode: ``"rgb_array"`` or ``None``
     """
 
@@ -93,7 +107,7 @@ class SonarCarEnv(gym.Env):
         map_seed: int | None = None,
         speed: float = 0.1,
         turn_angle: float = 20.0,
-        sonar_angles: tuple[float, float, float] = (0.0, 45.0, -45.0),
+        sonar_angles: tuple[float, ...] = (0.0, 45.0, -45.0),
         sonar_range: float = 2.0,
         car_radius: float = 0.15,
         target_radius: float = 0.3,
@@ -106,6 +120,9 @@ class SonarCarEnv(gym.Env):
         wall_speed_factor: float = 0.2,
         sand_speed_factor: float = 0.5,
         alternate_targets: bool = False,
+        observe_distance: bool = False,
+        observe_turning: bool = False,
+        depth_curriculum: int | None = None,
         render_mode: str | None = None,
     ) -> None:
         if wall_mode not in WALL_MODES:
@@ -115,8 +132,15 @@ class SonarCarEnv(gym.Env):
                 raise ValueError(f"{name}={value!r} must be > 0")
         if not 0 < turn_angle <= 180:
             raise ValueError(f"turn_angle={turn_angle!r} must lie in (0, 180] degrees")
-        if len(sonar_angles) != 3:
-            raise ValueError(f"sonar_angles={sonar_angles!r}: three sonars (front, left, right)")
+        if len(sonar_angles) < 1:
+            raise ValueError(f"sonar_angles={sonar_angles!r}: at least one sonar")
+        if depth_curriculum is not None and (map != "random_u_trap" or map_seed is not None):
+            raise ValueError(
+                f"depth_curriculum={depth_curriculum!r} needs map='random_u_trap' drawing a new map each reset "
+                f"(got map={map!r}, map_seed={map_seed!r})"
+            )
+        if depth_curriculum is not None and not depth_curriculum >= 1:
+            raise ValueError(f"depth_curriculum={depth_curriculum!r} must be a number of episodes >= 1")
         for name, value in (("wall_speed_factor", wall_speed_factor), ("sand_speed_factor", sand_speed_factor)):
             if not 0 <= value <= 1:
                 raise ValueError(f"{name}={value!r} must lie in [0, 1]")
@@ -132,10 +156,11 @@ class SonarCarEnv(gym.Env):
         self.wall_reward, self.target_reward = wall_reward, target_reward
         self.wall_mode, self.wall_speed_factor, self.sand_speed_factor = wall_mode, wall_speed_factor, sand_speed_factor
         self.alternate_targets = alternate_targets
+        self.observe_distance, self.observe_turning = observe_distance, observe_turning
+        self.depth_curriculum, self._episodes = depth_curriculum, 0
         self.render_mode = render_mode
-        self.observation_space = spaces.Box(
-            np.array([0, 0, 0, -1], np.float32), np.array([1, 1, 1, 1], np.float32), dtype=np.float32
-        )
+        low = [0.0] * len(sonar_angles) + [-1.0] + [0.0] * observe_distance + [-1.0] * observe_turning
+        self.observation_space = spaces.Box(np.array(low, np.float32), np.ones(len(low), np.float32), dtype=np.float32)
         self.action_space = spaces.Discrete(3)
         self.client = direct_client()
         self._built: CarMap | None = None
@@ -145,6 +170,7 @@ class SonarCarEnv(gym.Env):
             self._build(builtin_map(map) if map in BUILTIN_MAPS else load_map(map))
         self.x, self.y, self.heading = self.car_map.start
         self.target = self.car_map.target
+        self._turning = 0.0
         self._trail: list[tuple[float, float]] = []
         self._sonar_hits: list[tuple[float, float]] = []
         self._distance = 0.0
@@ -168,7 +194,7 @@ class SonarCarEnv(gym.Env):
     # --- sensing --------------------------------------------------------------------------------
 
     def _sonars_here(self) -> list[float]:
-        """The three sonar distances from where the car is."""
+        """The sonar distances from where the car is."""
         sonars, _ = self._cast()
         assert sonars is not None  # only a motion can be cut short
         return sonars
@@ -176,7 +202,7 @@ class SonarCarEnv(gym.Env):
     def _cast(self, motion: tuple[float, float] | None = None) -> tuple[list[float] | None, float]:
         """
         One ``rayTestBatch``: with ``motion`` (dx, dy), three parallel rays sweeping the car's width
-        along it and the three sonars from where it would end; without, the sonars from here.
+        along it and the sonars from where it would end; without, the sonars from here.
 
         :return: (sonar distances in metres, or None if the motion is cut short; free fraction of it)
         """
@@ -204,7 +230,7 @@ class SonarCarEnv(gym.Env):
                 free = max(0.0, (nearest * reach - self.car_radius - 0.01) / length)
                 if free < 1.0:
                     return None, free
-        sonars = [hit[2] * self.sonar_range for hit in hits[-3:]]
+        sonars = [hit[2] * self.sonar_range for hit in hits[-len(self.sonar_angles) :]]
         self._sonar_hits = [
             (x + d * math.cos(self.heading + a), y + d * math.sin(self.heading + a))
             for d, a in zip(sonars, self.sonar_angles)
@@ -214,7 +240,12 @@ class SonarCarEnv(gym.Env):
     def _observation(self, sonars: list[float]) -> np.ndarray:
         bearing = math.atan2(self.target[1] - self.y, self.target[0] - self.x)
         angle = (bearing - self.heading + math.pi) % (2 * math.pi) - math.pi
-        return np.array([*(s / self.sonar_range for s in sonars), angle / math.pi], dtype=np.float32)
+        values = [*(s / self.sonar_range for s in sonars), angle / math.pi]
+        if self.observe_distance:
+            values.append(min(self._distance / math.hypot(*self.car_map.size), 1.0))
+        if self.observe_turning:
+            values.append(min(max(self._turning / TURNING_SCALE, -1.0), 1.0))
+        return np.array(values, dtype=np.float32)
 
     def _info(self, success: bool, on_sand: bool, touching: bool, sonars: list[float]) -> dict[str, Any]:
         return {
@@ -233,9 +264,16 @@ class SonarCarEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if self.map_source in MAP_FAMILIES and self.map_seed is None:
-            self._build(MAP_FAMILIES[self.map_source](int(self.np_random.integers(*RANDOM_MAP_SEEDS))))
+            map_seed = int(self.np_random.integers(*RANDOM_MAP_SEEDS))
+            if self.depth_curriculum is None:
+                self._build(MAP_FAMILIES[self.map_source](map_seed))
+            else:
+                progress = min(self._episodes / self.depth_curriculum, 1.0)
+                self._build(u_trap_map(map_seed, depth_scale=0.25 + 0.75 * progress))
+            self._episodes += 1
         self.x, self.y, self.heading = self.car_map.start
         self.target = self.car_map.target
+        self._turning = 0.0
         self._distance = math.hypot(self.target[0] - self.x, self.target[1] - self.y)
         self._trail = [(self.x, self.y)]
         sonars = self._sonars_here()
@@ -246,7 +284,9 @@ class SonarCarEnv(gym.Env):
             raise ValueError(f"action {action!r} is not in {self.action_space}")
         action = int(action)
         if action:
-            self.heading += self.turn if action == 1 else -self.turn
+            turn = self.turn if action == 1 else -self.turn
+            self.heading += turn
+            self._turning += turn
         row, column = self._cell(self.x, self.y)
         on_sand = bool(self._sand[row, column])
         touching = bool(self._wall_contact[row, column])
