@@ -56,9 +56,19 @@ def effective_entry(
     return entry
 
 
+def held_out(env_kwargs: dict[str, Any], map_seed: int) -> dict[str, Any]:
+    """
+    The world's keywords for one held-out map: the family's map of ``map_seed`` at its full depth
+    (a training curriculum, ``depth_curriculum``, does not apply to a fixed map).
+    """
+    kept = {key: value for key, value in env_kwargs.items() if key != "depth_curriculum"}
+    return {**kept, "map_seed": map_seed}
+
+
 def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack: int | None = None):
     """An SB3 model and its (normalised, frame-stacked) training VecEnv, as rl-zoo3 would build them."""
     import torch as th
+    from rl_zoo3.utils import linear_schedule
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import A2C
     from stable_baselines3.common.env_util import make_vec_env
@@ -76,6 +86,8 @@ def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack:
         venv = VecFrameStack(venv, frame_stack)
     if "policy_kwargs" in entry:
         entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": th.nn})
+    if isinstance(entry.get("learning_rate"), str):  # rl-zoo3's "lin_<initial>": linear to zero
+        entry["learning_rate"] = linear_schedule(float(entry["learning_rate"].split("_")[1]))
     algorithm = {"a2c": A2C, "ppo_lstm": RecurrentPPO}[algo]
     return algorithm(env=venv, seed=seed, device="cpu", **entry), venv
 
@@ -94,7 +106,7 @@ def evaluate(
     normalize = unwrap_vec_normalize(venv)
     successes, paths = [], []
     for map_seed in map_seeds:
-        env = DummyVecEnv([lambda seed=map_seed: gym.make(env_id, **{**env_kwargs, "map_seed": seed})])
+        env = DummyVecEnv([lambda seed=map_seed: gym.make(env_id, **held_out(env_kwargs, seed))])
         if normalize is not None:
             env = VecNormalize(env, training=False, norm_reward=False, clip_obs=normalize.clip_obs)
             env.obs_rms = normalize.obs_rms
@@ -118,7 +130,7 @@ def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_
     rng = np.random.default_rng(seed)
     successes = []
     for map_seed in map_seeds:
-        env = gym.make(env_id, **{**env_kwargs, "map_seed": map_seed})
+        env = gym.make(env_id, **held_out(env_kwargs, map_seed))
         obs, info = env.reset(seed=0)
         done = False
         while not done:
@@ -161,11 +173,11 @@ def train_and_evaluate(
             return True
 
     start = time.perf_counter()
-    model.learn(int(entry["n_timesteps"]), callback=Curve())
+    model.learn(int(float(entry["n_timesteps"])), callback=Curve())
     seconds = time.perf_counter() - start
     success, paths = evaluate(model, venv, env_id, entry.get("env_kwargs") or {}, map_seeds, deterministic)
     return dict(
-        variant=variant, env_id=env_id, algo=algo, seed=seed, steps=int(entry["n_timesteps"]), success=success,
+        variant=variant, env_id=env_id, algo=algo, seed=seed, steps=int(float(entry["n_timesteps"])), success=success,
         seconds=seconds, curve=curve, paths=paths, maps=map_seeds,
     )  # fmt: skip
 
@@ -222,7 +234,7 @@ def trajectory(run: dict[str, Any], index: int, path: Path) -> None:
     import cv2
 
     entry = zoo_entry(U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
-    kwargs = {**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]}
+    kwargs = held_out(entry.get("env_kwargs") or {}, run["maps"][index])
     env = gym.make(run["env_id"], **kwargs, render_mode="rgb_array")
     env.reset(seed=0)
     canvas = env.unwrapped
@@ -260,12 +272,23 @@ def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hy
     return digest(effective_entry(algo_file, env_id, env_overrides, hyper_overrides))
 
 
+def key_values(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` arguments as a dict, each value read as YAML (``1e5``, ``true``, ``[0, 90]``)."""
+    return {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in items)}
+
+
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=10, help="training seeds on random maps (A2C)")
     parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
     parser.add_argument(
         "--u-learners", nargs="*", choices=list(U_FAMILY), default=list(U_FAMILY), help="a subset of the U learners"
+    )
+    parser.add_argument(
+        "--held-out-env", nargs="*", default=[], help="SonarCar-v0 KEY=VALUE overrides: observe_turning=true"
+    )
+    parser.add_argument(
+        "--held-out-hyper", nargs="*", default=[], help="the random-map A2C's KEY=VALUE overrides: n_timesteps=100000"
     )
     parser.add_argument(
         "--u-env", nargs="*", default=[], help="SonarCarUTrap-v0 KEY=VALUE overrides (rewards): life_penalty=-0.1"
@@ -307,14 +330,15 @@ def main() -> None:
         )
     jobs = []
     if "held_out" in args.only:
+        maps_env, maps_hyper = key_values(args.held_out_env), key_values(args.held_out_hyper)
         for seed in range(args.seeds):
             kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
-            digest = configuration("a2c.yml", "SonarCar-v0", {}, {})
+            digest = configuration("a2c.yml", "SonarCar-v0", maps_env, maps_hyper)
             folder = f"a2c_{digest}{'_stochastic' if args.stochastic_eval else ''}"
             kwargs.update(seed=seed, map_seeds=HELD_OUT, deterministic=not args.stochastic_eval)
+            kwargs.update(env_overrides=maps_env, hyper_overrides=maps_hyper)
             jobs.append(Job(f"held_out/{folder}/seed_{seed}", kwargs))
-    overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_env)}
-    hyper = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.u_hyper)}
+    overrides, hyper = key_values(args.u_env), key_values(args.u_hyper)
     if "u_family" in args.only:
         for variant in args.u_learners:
             algo, algo_file, frames = U_FAMILY[variant]

@@ -1,15 +1,23 @@
 """
-An Optuna study of stock A2C's hyperparameters on SonarCar-v0 for reliability across seeds: each
-trial trains ``--seeds-per-trial`` seeds for 50K steps and scores the *worst* seed's deterministic
-success on 20 validation maps (seeds 900 000–900 019, apart from the held-out 1 000 000 up). The
-space is around ``zoo_configs/a2c.yml`` (short rollouts, ``n_steps`` 4–16), which rl-zoo3's own
-A2C space (``n_steps`` ≥ 32) leaves out; docs/history/BENCHMARKS.md has the study rl-zoo3 ran.
+Optuna studies of the car's learners for reliability across seeds: each trial trains
+``--seeds-per-trial`` seeds and scores the *worst* seed's deterministic success on 20 validation
+maps of its world (seeds 900 000–900 019, apart from the held-out 1 000 000 up). Two spaces:
+
+- ``--algo a2c``: stock A2C on ``SonarCar-v0`` (random maps), around ``zoo_configs/a2c.yml``
+  (short rollouts, ``n_steps`` 4–16), which rl-zoo3's own A2C space (``n_steps`` ≥ 32) leaves out;
+  docs/history/BENCHMARKS.md has the study rl-zoo3 ran.
+- ``--algo ppo_lstm``: RecurrentPPO on ``SonarCarUTrap-v0`` (a new U-trap each episode), around
+  ``zoo_configs/ppo_lstm.yml``: the LSTM's size and layers, ``n_steps``, ``n_envs``, minibatches,
+  epochs, the learning rate and its schedule, γ, GAE λ, entropy, and the strength of the approach
+  shaping (``approach_reward`` = s, ``life_penalty`` = −2 s, the article's ratio).
 
     python scripts/tune_car.py --trials 30 --workers 2 --storage sqlite:///runs/tune_car.db
-    python scripts/tune_car.py --trials 30 --storage postgresql+psycopg2://user@db-host/study   # several machines
+    python scripts/tune_car.py --algo ppo_lstm --steps 300000 --trials 20 --storage postgresql+psycopg2://user@db-host/study
 
 Every worker (here or on other machines) that names the same ``--storage`` and ``--study-name``
-adds trials to one study; running the command again resumes it.
+adds trials to one study; running the command again resumes it. A trial whose worst seed so far
+falls below the median of the others' at the same seed is pruned (Optuna's median pruner, after 5
+trials), so a hopeless configuration costs one seed, not all of them.
 """
 
 import argparse
@@ -20,11 +28,13 @@ from typing import Any
 import bench_car
 import numpy as np
 import optuna
+import yaml
 
 VALIDATION = [900_000 + i for i in range(20)]
+WORLDS = {"a2c": ("a2c.yml", "SonarCar-v0"), "ppo_lstm": ("ppo_lstm.yml", "SonarCarUTrap-v0")}
 
 
-def sample(trial: optuna.Trial) -> dict[str, Any]:
+def sample_a2c(trial: optuna.Trial) -> dict[str, Any]:
     """An a2c.yml ``SonarCar-v0`` entry with the sampled hyperparameters."""
     entry = bench_car.zoo_entry("a2c.yml", "SonarCar-v0")
     entry.update(
@@ -41,56 +51,103 @@ def sample(trial: optuna.Trial) -> dict[str, Any]:
     return entry
 
 
-def objective(trial: optuna.Trial, seeds: int) -> float:
-    import envs  # noqa: F401  (registers SonarCar-v0)
+def sample_ppo_lstm(trial: optuna.Trial) -> dict[str, Any]:
+    """A ppo_lstm.yml ``SonarCarUTrap-v0`` entry with the sampled hyperparameters and shaping."""
+    entry = bench_car.zoo_entry("ppo_lstm.yml", "SonarCarUTrap-v0")
+    n_envs = trial.suggest_categorical("n_envs", [8, 16])
+    n_steps = trial.suggest_categorical("n_steps", [32, 64, 128, 256])
+    learning_rate = trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True)
+    linear = trial.suggest_categorical("lr_schedule", ["constant", "linear"]) == "linear"
+    shaping = trial.suggest_float("shaping", 0.01, 1.0, log=True)
+    entry.update(
+        n_envs=n_envs,
+        n_steps=n_steps,
+        batch_size=n_envs * n_steps // trial.suggest_categorical("n_minibatches", [1, 2, 4]),
+        n_epochs=trial.suggest_categorical("n_epochs", [2, 4, 8]),
+        gamma=1 - trial.suggest_float("one_minus_gamma", 0.005, 0.05, log=True),
+        gae_lambda=trial.suggest_float("gae_lambda", 0.8, 1.0),
+        ent_coef=trial.suggest_float("ent_coef", 1e-4, 3e-2, log=True),
+        learning_rate=f"lin_{learning_rate:.3g}" if linear else learning_rate,
+    )
+    entry["env_kwargs"] = {**entry["env_kwargs"], "approach_reward": shaping, "life_penalty": -2 * shaping}
+    hidden = trial.suggest_categorical("lstm_hidden_size", [32, 64, 128])
+    layers = trial.suggest_categorical("n_lstm_layers", [1, 2])
+    entry["policy_kwargs"] = f"dict(lstm_hidden_size={hidden}, n_lstm_layers={layers})"
+    return entry
 
-    entry = sample(trial)
+
+SAMPLERS = {"a2c": sample_a2c, "ppo_lstm": sample_ppo_lstm}
+
+
+def sample(trial: optuna.Trial, algo: str, steps: int | None, env_overrides: dict[str, Any]) -> dict[str, Any]:
+    """The trial's entry, with the command line's budget and world keywords."""
+    entry = SAMPLERS[algo](trial)
+    entry["env_kwargs"] = {**entry["env_kwargs"], **env_overrides}
+    if steps is not None:
+        entry["n_timesteps"] = steps
+    return entry
+
+
+def objective(trial: optuna.Trial, algo: str, seeds: int, steps: int | None, env_overrides: dict[str, Any]) -> float:
+    import envs  # noqa: F401  (registers the ids)
+
+    env_id = WORLDS[algo][1]
+    entry = sample(trial, algo, steps, env_overrides)
     successes = []
     for seed in range(seeds):
-        model, venv = bench_car.build("a2c", entry, "SonarCar-v0", seed)
+        model, venv = bench_car.build(algo, entry, env_id, seed)
         model.learn(int(entry["n_timesteps"]))
-        success, _ = bench_car.evaluate(model, venv, "SonarCar-v0", entry["env_kwargs"], VALIDATION)
+        success, _ = bench_car.evaluate(model, venv, env_id, entry["env_kwargs"], VALIDATION)
         successes.append(success)
+        trial.set_user_attr("successes", successes)
         trial.report(min(successes), seed)
-    trial.set_user_attr("successes", successes)
+        if seed < seeds - 1 and trial.should_prune():
+            raise optuna.TrialPruned()
     return float(min(successes))
 
 
-def work(storage: str, name: str, trials: int, seeds: int, worker: int) -> None:
+def work(args: argparse.Namespace, trials: int, worker: int, env_overrides: dict[str, Any]) -> None:
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(seed=worker, n_startup_trials=8, multivariate=True)
-    study = optuna.load_study(study_name=name, storage=storage, sampler=sampler)
-    study.optimize(lambda trial: objective(trial, seeds), n_trials=trials)
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=5)
+    study = optuna.load_study(study_name=args.study_name, storage=args.storage, sampler=sampler, pruner=pruner)
+    study.optimize(
+        lambda trial: objective(trial, args.algo, args.seeds_per_trial, args.steps, env_overrides), n_trials=trials
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=list(WORLDS), default="a2c", help="the learner and its world")
     parser.add_argument("--trials", type=int, default=30, help="trials per run of this command, over its workers")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds-per-trial", type=int, default=3)
+    parser.add_argument("--steps", type=int, default=None, help="training steps per seed (default: the entry's)")
+    parser.add_argument("--env", nargs="*", default=[], help="fixed world KEY=VALUE keywords: observe_turning=true")
     parser.add_argument("--storage", default="sqlite:///runs/tune_car.db")
-    parser.add_argument("--study-name", default="a2c_sonar_car_reliable")
+    parser.add_argument("--study-name", default=None, help="default: a2c_sonar_car_reliable or ppo_lstm_u_trap")
     args = parser.parse_args()
+    args.study_name = args.study_name or {"a2c": "a2c_sonar_car_reliable", "ppo_lstm": "ppo_lstm_u_trap"}[args.algo]
+    env_overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.env)}
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     study = optuna.create_study(
         storage=args.storage, study_name=args.study_name, direction="maximize", load_if_exists=True
     )
     share = np.array_split(np.arange(args.trials), args.workers)
-    workers = [
-        Process(target=work, args=(args.storage, args.study_name, len(part), args.seeds_per_trial, index))
-        for index, part in enumerate(share)
-    ]
+    workers = [Process(target=work, args=(args, len(part), index, env_overrides)) for index, part in enumerate(share)]
     for worker in workers:
         worker.start()
     for worker in workers:
         worker.join()
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    pruned = sum(t.state == optuna.trial.TrialState.PRUNED for t in study.trials)
+    print(f"{len(done)} trials complete, {pruned} pruned")
     for trial in sorted(done, key=lambda t: -t.value)[:5]:
         seeds = trial.user_attrs["successes"]
         print(f"trial {trial.number}: worst seed {trial.value:.2f}, seeds {seeds}, {trial.params}")
     best = study.best_trial
-    print(f"best: trial {best.number}, as an a2c.yml entry:")
-    entry = sample(optuna.trial.FixedTrial(best.params))
+    print(f"best: trial {best.number}, as a {WORLDS[args.algo][0]} entry:")
+    entry = sample(optuna.trial.FixedTrial(best.params), args.algo, args.steps, env_overrides)
     print("\n".join(f"  {key}: {value}" for key, value in entry.items()))
 
 
