@@ -229,10 +229,8 @@ def learning_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> None:
     axis.legend(fontsize=8)
 
 
-def trajectory(run: dict[str, Any], index: int, path: Path) -> None:
-    """The top-down picture of ``run``'s ``index``-th evaluation episode."""
-    import cv2
-
+def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
+    """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
     entry = zoo_entry(U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
     kwargs = held_out(entry.get("env_kwargs") or {}, run["maps"][index])
     env = gym.make(run["env_id"], **kwargs, render_mode="rgb_array")
@@ -242,11 +240,42 @@ def trajectory(run: dict[str, Any], index: int, path: Path) -> None:
     canvas._trail, canvas._sonar_hits = [tuple(q) for q in points], []
     canvas.x, canvas.y = points[-1]
     canvas.heading = float(np.arctan2(*(points[-1] - points[-2])[::-1]))
-    cv2.imwrite(str(path), cv2.cvtColor(env.render(), cv2.COLOR_RGB2BGR))
+    return env.render()
+
+
+def failures(runs: list[dict[str, Any]], path: Path, limit: int = 24) -> int:
+    """
+    One picture of the failed held-out episodes of every run below 0.90 (up to ``limit``, worst
+    runs first), each tile labelled with its training seed and map: where the seeds that miss fail.
+
+    :return: the number of tiles drawn
+    """
+    import cv2
+
+    tiles = []
+    for run in sorted(runs, key=lambda r: r["success"]):
+        if run["success"] >= 0.9:
+            break
+        for index, (map_seed, points) in enumerate(zip(run["maps"], run["paths"])):
+            if len(points) == 401 and len(tiles) < limit:  # truncated at 400 steps: not home
+                tile = cv2.resize(trajectory(run, index), (320, 240), interpolation=cv2.INTER_AREA)
+                label = f"seed {run['seed']}, map {map_seed}"
+                cv2.putText(tile, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+                tiles.append(tile)
+    drawn = len(tiles)
+    if tiles:
+        tiles += [np.full_like(tiles[0], 255)] * (-drawn % 4)
+        rows = [np.hstack(tiles[i : i + 4]) for i in range(0, len(tiles), 4)]
+        cv2.imwrite(str(path), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
+    return drawn
 
 
 def pictures(runs: list[dict[str, Any]], out: Path) -> None:
-    """Learning curves and the best run's trajectory on a held-out map it solved, per world."""
+    """
+    Learning curves, the best run's trajectory on a held-out map it solved, and the failed episodes
+    of the runs below 0.90 (``<world>_failures.png``), per world.
+    """
+    import cv2
     from matplotlib.figure import Figure
 
     worlds = (
@@ -264,7 +293,9 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
         best = max(mine, key=lambda r: r["success"])
         # Solved: ended before the 400-step truncation (a path of 401 points).
         solved = [i for i, points in enumerate(best["paths"]) if len(points) < 401]
-        trajectory(best, solved[0] if solved else 0, out / f"{prefix}_trajectory.png")
+        picture = trajectory(best, solved[0] if solved else 0)
+        cv2.imwrite(str(out / f"{prefix}_trajectory.png"), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+        failures(mine, out / f"{prefix}_failures.png")
 
 
 def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]) -> str:

@@ -1,0 +1,73 @@
+"""scripts/bench_car.py and scripts/tune_car.py: the models and held-out worlds they build for the car."""
+
+from pathlib import Path
+
+import optuna
+import pytest
+from rl_zoo3.utils import linear_schedule
+
+import envs  # noqa: F401  (registers the ids)
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+@pytest.fixture
+def scripts(monkeypatch):
+    monkeypatch.syspath_prepend(str(SCRIPTS))
+    import bench_car
+    import tune_car
+
+    return bench_car, tune_car
+
+
+def test_the_recurrent_ppo_space_builds_what_it_samples(scripts) -> None:
+    bench_car, tune_car = scripts
+    params = dict(
+        n_envs=8, n_steps=32, learning_rate=1e-3, lr_schedule="linear", shaping=0.05, n_minibatches=2, n_epochs=2,
+        one_minus_gamma=0.02, gae_lambda=0.9, ent_coef=1e-3, lstm_hidden_size=32, n_lstm_layers=2,
+    )  # fmt: skip
+    entry = tune_car.sample(optuna.trial.FixedTrial(params), "ppo_lstm", 1000, {"observe_turning": True})
+    assert entry["env_kwargs"] == {"approach_reward": 0.05, "life_penalty": -0.1, "observe_turning": True}
+    assert entry["n_timesteps"] == 1000 and entry["learning_rate"] == "lin_0.001"
+    model, venv = bench_car.build("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
+    assert model.batch_size == 128 and model.n_steps == 32 and venv.num_envs == 8 and model.gamma == 0.98
+    lstm = model.policy.lstm_actor
+    assert (lstm.hidden_size, lstm.num_layers) == (32, 2) and venv.observation_space.shape == (5,)
+    # rl-zoo3's "lin_<initial>": the rate falls linearly with the progress remaining, as in its own parser.
+    for progress in (1.0, 0.5, 0.1):
+        assert model.lr_schedule(progress) == pytest.approx(linear_schedule(1e-3)(progress))
+    assert model.lr_schedule(0.5) == pytest.approx(5e-4)
+
+
+def test_a_curriculum_trains_shallow_and_the_held_out_maps_keep_their_depth(scripts) -> None:
+    from envs.car.car_maps import u_trap_map
+
+    bench_car, _ = scripts
+    kwargs = {"approach_reward": 0.1, "depth_curriculum": 50}
+    assert bench_car.held_out(kwargs, 1_000_003) == {"approach_reward": 0.1, "map_seed": 1_000_003}
+    entry = {**bench_car.zoo_entry("a2c.yml", "SonarCarUTrap-v0"), "env_kwargs": kwargs, "n_envs": 2}
+    model, venv = bench_car.build("a2c", entry, "SonarCarUTrap-v0", seed=0)
+    assert venv.get_attr("depth_curriculum") == [50, 50]
+    success, paths = bench_car.evaluate(model, venv, "SonarCarUTrap-v0", kwargs, [1_000_003, 1_000_004])
+    assert 0.0 <= success <= 1.0 and len(paths) == 2
+    # The evaluation drove the full-depth held-out map: its start is the family's start of that seed.
+    assert tuple(paths[0][0]) == pytest.approx(u_trap_map(1_000_003).start[:2])
+
+
+def test_the_failure_picture_draws_the_missed_maps_of_the_seeds_below_ninety(scripts, tmp_path) -> None:
+    import cv2
+
+    bench_car, _ = scripts
+    home, lost = [(1.0, 3.0)] * 50, [(1.0, 3.0)] * 401  # a path of 401 points ran the full 400 steps
+    run = dict(variant="RecurrentPPO", env_id="SonarCarUTrap-v0", maps=[1_000_000, 1_000_001, 1_000_002])
+    runs = [
+        {**run, "seed": 0, "success": 2 / 3, "paths": [home, lost, home]},
+        {**run, "seed": 1, "success": 1 / 3, "paths": [lost, home, lost]},
+        {**run, "seed": 2, "success": 1.0, "paths": [home, home, home]},
+    ]
+    path = tmp_path / "failures.png"
+    assert bench_car.failures(runs, path) == 3  # seed 1's two, then seed 0's one; seed 2 solved all
+    image = cv2.imread(str(path))
+    assert image.shape == (240, 4 * 320, 3)  # one row of four tiles, the last one blank
+    assert (image[:, 3 * 320 :] == 255).all() and not (image[:, :320] == 255).all()
+    assert bench_car.failures(runs[2:], tmp_path / "none.png") == 0 and not (tmp_path / "none.png").exists()
