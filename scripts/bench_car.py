@@ -56,15 +56,6 @@ def effective_entry(
     return entry
 
 
-def held_out(env_kwargs: dict[str, Any], map_seed: int) -> dict[str, Any]:
-    """
-    The world's keywords for one held-out map: the family's map of ``map_seed`` at its full depth
-    (a training curriculum, ``depth_curriculum``, does not apply to a fixed map).
-    """
-    kept = {key: value for key, value in env_kwargs.items() if key != "depth_curriculum"}
-    return {**kept, "map_seed": map_seed}
-
-
 def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack: int | None = None):
     """An SB3 model and its (normalised, frame-stacked) training VecEnv, as rl-zoo3 would build them."""
     import torch as th
@@ -106,7 +97,7 @@ def evaluate(
     normalize = unwrap_vec_normalize(venv)
     successes, paths = [], []
     for map_seed in map_seeds:
-        env = DummyVecEnv([lambda seed=map_seed: gym.make(env_id, **held_out(env_kwargs, seed))])
+        env = DummyVecEnv([lambda seed=map_seed: gym.make(env_id, **{**env_kwargs, "map_seed": seed})])
         if normalize is not None:
             env = VecNormalize(env, training=False, norm_reward=False, clip_obs=normalize.clip_obs)
             env.obs_rms = normalize.obs_rms
@@ -130,7 +121,7 @@ def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_
     rng = np.random.default_rng(seed)
     successes = []
     for map_seed in map_seeds:
-        env = gym.make(env_id, **held_out(env_kwargs, map_seed))
+        env = gym.make(env_id, **{**env_kwargs, "map_seed": map_seed})
         obs, info = env.reset(seed=0)
         done = False
         while not done:
@@ -232,7 +223,7 @@ def learning_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> None:
 def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
     entry = zoo_entry(U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
-    kwargs = held_out(entry.get("env_kwargs") or {}, run["maps"][index])
+    kwargs = {**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]}
     env = gym.make(run["env_id"], **kwargs, render_mode="rgb_array")
     env.reset(seed=0)
     canvas = env.unwrapped

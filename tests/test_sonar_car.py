@@ -132,10 +132,12 @@ def test_depth_curriculum_deepens_the_traps_then_draws_the_familys_maps() -> Non
     assert u_trap_map(11, depth_scale=1.0) == u_trap_map(11)
     with pytest.raises(ValueError, match="depth_scale=0"):
         u_trap_map(11, depth_scale=0)
-    with pytest.raises(ValueError, match="needs map='random_u_trap'"):
-        gym.make("SonarCar-v0", map="random", depth_curriculum=10)
-    with pytest.raises(ValueError, match="map_seed=5"):
-        gym.make("SonarCarUTrap-v0", map_seed=5, depth_curriculum=10)
+    # A fixed map (a held-out one) and the other family keep their own maps.
+    fixed = gym.make("SonarCarUTrap-v0", map_seed=5, depth_curriculum=10)
+    assert [fixed.reset(seed=s)[1]["map"] for s in range(2)] == ["u_trap:5"] * 2
+    assert fixed.unwrapped.car_map == u_trap_map(5)
+    plain, taught = gym.make("SonarCar-v0", map="random"), gym.make("SonarCar-v0", map="random", depth_curriculum=10)
+    assert [plain.reset(seed=s)[1]["map"] for s in range(3)] == [taught.reset(seed=s)[1]["map"] for s in range(3)]
 
 
 @pytest.mark.parametrize("speed", [0.1, 0.5, 3.0])

@@ -61,10 +61,11 @@ class SonarCarEnv(gym.Env):
     ``SonarCarUTrap-v0``, which blocks at walls), a new seeded map of the family each reset, drawn
     from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one), or the path of a
     ``.yaml``/``.json``/``.png`` file (see :func:`envs.car.car_maps.load_map`).
-    ``depth_curriculum=N`` (``"random_u_trap"`` drawing a new map each reset only): the U's depth
-    grows over this env's first N episodes from a quarter of the drawn depth to all of it
-    (``u_trap_map``'s ``depth_scale``), so the first traps are shallow; maps of a fixed ``map_seed``
-    (held-out evaluation) keep their full depth.
+    ``depth_curriculum=N``: when ``"random_u_trap"`` draws a new map each reset, the U's depth grows
+    over this env's first N episodes from a quarter of the drawn depth to all of it (``u_trap_map``'s
+    ``depth_scale``), so the first traps are shallow; on any other map, and on the one of a fixed
+    ``map_seed`` (a held-out evaluation), it has no effect, so a model trained with it is evaluated
+    and shown on full-depth maps with its saved keywords.
 
     ## Episode End
     Terminated within ``target_radius`` of the target (with ``alternate_targets=True`` the start
@@ -95,7 +96,7 @@ class SonarCarEnv(gym.Env):
     :param alternate_targets: swap start and target on arrival instead of ending
     :param observe_distance: append the distance to the target to the observation
     :param observe_turning: append the net turning since the start to the observation
-    :param depth_curriculum: episodes over which the U-traps deepen from shallow (``None``: full depth)
+    :param depth_curriculum: episodes over which drawn U-traps deepen from shallow (``None``: full depth)
     :param render_mode: ``"rgb_array"`` or ``None``
     """
 
@@ -134,11 +135,6 @@ class SonarCarEnv(gym.Env):
             raise ValueError(f"turn_angle={turn_angle!r} must lie in (0, 180] degrees")
         if len(sonar_angles) < 1:
             raise ValueError(f"sonar_angles={sonar_angles!r}: at least one sonar")
-        if depth_curriculum is not None and (map != "random_u_trap" or map_seed is not None):
-            raise ValueError(
-                f"depth_curriculum={depth_curriculum!r} needs map='random_u_trap' drawing a new map each reset "
-                f"(got map={map!r}, map_seed={map_seed!r})"
-            )
         if depth_curriculum is not None and not depth_curriculum >= 1:
             raise ValueError(f"depth_curriculum={depth_curriculum!r} must be a number of episodes >= 1")
         for name, value in (("wall_speed_factor", wall_speed_factor), ("sand_speed_factor", sand_speed_factor)):
@@ -265,7 +261,7 @@ class SonarCarEnv(gym.Env):
         super().reset(seed=seed)
         if self.map_source in MAP_FAMILIES and self.map_seed is None:
             map_seed = int(self.np_random.integers(*RANDOM_MAP_SEEDS))
-            if self.depth_curriculum is None:
+            if self.depth_curriculum is None or self.map_source != "random_u_trap":
                 self._build(MAP_FAMILIES[self.map_source](map_seed))
             else:
                 progress = min(self._episodes / self.depth_curriculum, 1.0)
