@@ -272,6 +272,16 @@ def test_u_trap_maps_are_seeded_and_the_id_draws_a_new_one_each_episode() -> Non
     assert fixed.unwrapped.car_map == u_trap_map(1_000_003)
 
 
+def test_map_seeds_drive_the_given_maps_in_turn_and_start_again() -> None:
+    env = gym.make("SonarCarUTrap-v0", map_seeds=range(1_000_000, 1_000_003))
+    names = [env.reset(seed=s)[1]["map"] for s in (0, 5, 0, 9)]  # the reset's seed does not pick the map
+    assert names == ["u_trap:1000000", "u_trap:1000001", "u_trap:1000002", "u_trap:1000000"]
+    assert env.unwrapped.car_map == u_trap_map(1_000_000)
+    for kwargs in (dict(map="obstacles"), dict(map_seed=3), dict(map_seeds=[])):
+        with pytest.raises(ValueError, match=r"map_seeds=.* needs a map family"):
+            gym.make("SonarCarUTrap-v0", **{"map_seeds": [1, 2], **kwargs})
+
+
 def test_steering_straight_at_the_target_fails_in_every_u_trap() -> None:
     # A reactive policy that only turns toward the target, as the article's car does near a U.
     for map_seed in range(1_000_000, 1_000_010):

@@ -1,7 +1,7 @@
 """SonarCar-v0: a constant-speed car steered by its heading from A to B, sensing walls with sonars."""
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,7 +59,8 @@ class SonarCarEnv(gym.Env):
     ``"random_u_trap"`` (a U of random size, position and orientation open toward the start, the
     target behind its bottom, and up to two other walls: :func:`envs.car.car_maps.u_trap_map`; the id
     ``SonarCarUTrap-v0``, which blocks at walls), a new seeded map of the family each reset, drawn
-    from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one), or the path of a
+    from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one; ``map_seeds`` goes through the
+    given ones in turn, one an episode, as an evaluation on held-out maps does), or the path of a
     ``.yaml``/``.json``/``.png`` file (see :func:`envs.car.car_maps.load_map`).
     ``depth_curriculum=N``: when ``"random_u_trap"`` draws a new map each reset, the U's depth grows
     over this env's first N episodes from a quarter of the drawn depth to all of it (``u_trap_map``'s
@@ -79,6 +80,8 @@ class SonarCarEnv(gym.Env):
 
     :param map: map name or file
     :param map_seed: seed of one fixed map of a family (``map="random"`` or ``"random_u_trap"``)
+    :param map_seeds: seeds of a family's maps to drive in turn, one an episode, from the first again
+        after the last (``enjoy --env-kwargs "map_seeds:range(1000000, 1000020)"``)
     :param speed: metres per step
     :param turn_angle: degrees per turn action
     :param sonar_angles: degrees of the sonars from the heading (the article's three: front, left, right)
@@ -106,6 +109,7 @@ class SonarCarEnv(gym.Env):
         self,
         map: str = "obstacles",
         map_seed: int | None = None,
+        map_seeds: Sequence[int] | None = None,
         speed: float = 0.1,
         turn_angle: float = 20.0,
         sonar_angles: tuple[float, ...] = (0.0, 45.0, -45.0),
@@ -144,7 +148,15 @@ class SonarCarEnv(gym.Env):
             raise ValueError(f"render_mode={render_mode!r} is not supported; use 'rgb_array' or None")
         if map not in MAP_FAMILIES and map not in BUILTIN_MAPS and not Path(map).suffix:
             builtin_map(map)  # raises the error that names the choices
-        self.map_source, self.map_seed = map, map_seed
+        if map_seeds is not None:
+            if map not in MAP_FAMILIES or map_seed is not None or len(map_seeds) == 0:
+                raise ValueError(
+                    f"map_seeds={map_seeds!r} needs a map family ({', '.join(MAP_FAMILIES)}), no map_seed "
+                    f"(got map={map!r}, map_seed={map_seed!r}) and at least one seed"
+                )
+            map_seeds = [int(seed) for seed in map_seeds]
+        self.map_source, self.map_seed, self.map_seeds = map, map_seed, map_seeds
+        self._episodes = 0
         self.speed, self.turn = speed, math.radians(turn_angle)
         self.sonar_angles = tuple(math.radians(a) for a in sonar_angles)
         self.sonar_range, self.car_radius, self.target_radius = sonar_range, car_radius, target_radius
@@ -153,7 +165,7 @@ class SonarCarEnv(gym.Env):
         self.wall_mode, self.wall_speed_factor, self.sand_speed_factor = wall_mode, wall_speed_factor, sand_speed_factor
         self.alternate_targets = alternate_targets
         self.observe_distance, self.observe_turning = observe_distance, observe_turning
-        self.depth_curriculum, self._episodes = depth_curriculum, 0
+        self.depth_curriculum = depth_curriculum
         self.render_mode = render_mode
         low = [0.0] * len(sonar_angles) + [-1.0] + [0.0] * observe_distance + [-1.0] * observe_turning
         self.observation_space = spaces.Box(np.array(low, np.float32), np.ones(len(low), np.float32), dtype=np.float32)
@@ -161,7 +173,8 @@ class SonarCarEnv(gym.Env):
         self.client = direct_client()
         self._built: CarMap | None = None
         if map in MAP_FAMILIES:
-            self._build(MAP_FAMILIES[map](RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed))
+            first = map_seeds[0] if map_seeds else RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed
+            self._build(MAP_FAMILIES[map](first))
         else:
             self._build(builtin_map(map) if map in BUILTIN_MAPS else load_map(map))
         self.x, self.y, self.heading = self.car_map.start
@@ -259,7 +272,10 @@ class SonarCarEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
-        if self.map_source in MAP_FAMILIES and self.map_seed is None:
+        if self.map_seeds is not None:
+            self._build(MAP_FAMILIES[self.map_source](self.map_seeds[self._episodes % len(self.map_seeds)]))
+            self._episodes += 1
+        elif self.map_source in MAP_FAMILIES and self.map_seed is None:
             map_seed = int(self.np_random.integers(*RANDOM_MAP_SEEDS))
             if self.depth_curriculum is None or self.map_source != "random_u_trap":
                 self._build(MAP_FAMILIES[self.map_source](map_seed))

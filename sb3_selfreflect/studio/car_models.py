@@ -54,6 +54,7 @@ class CarModel:
 
         env_kwargs = {**self.env_kwargs, "map": str(map_file), "render_mode": "rgb_array"}
         env_kwargs.pop("map_seed", None)
+        env_kwargs.pop("map_seeds", None)  # an evaluation's held-out maps: the studio drives its own
         venv = create_test_env(
             self.env_id,
             n_envs=n_envs,
