@@ -101,6 +101,34 @@ def test_train_a2c_sonar_car_then_record_a_video_and_evaluate_with_its_normalisa
     assert re.fullmatch(r"reached the target: (True|False) in \d+ steps\n", done.stdout.splitlines(True)[-1])
 
 
+def test_train_then_enjoy_on_held_out_u_traps_gives_the_benchmarks_number(tmp_path, monkeypatch) -> None:
+    # The user's path (train the shipped SonarCarUTrap-v0 entry, enjoy it on the held-out maps) and
+    # scripts/bench_car.py's own must agree map by map for one seed; a short budget keeps it a test.
+    maps = range(1_000_000, 1_000_010)
+    run = cli(
+        "train", "--algo", "ppo_lstm", "--env", "SonarCarUTrap-v0", "--conf-file", str(CONFIGS / "ppo_lstm.yml"),
+        "-n", "2048", "-f", "logs", "--seed", "0", cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-2000:]
+    enjoy = cli(
+        "enjoy", "--algo", "ppo_lstm", "--env", "SonarCarUTrap-v0", "-f", "logs", "--no-render", "-n", "4000",
+        "--verbose", "2", "--env-kwargs", f"map_seeds:range({maps.start}, {maps.stop})", cwd=tmp_path,
+    )  # fmt: skip
+    assert enjoy.returncode == 0, enjoy.stderr[-2000:]
+    outcomes = re.findall(r"^Success\? (True|False)$", enjoy.stdout, flags=re.M)
+    assert len(outcomes) >= len(maps), enjoy.stdout[-2000:]  # 4000 steps: at least 10 episodes of <= 400
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    import bench_car
+
+    mine = bench_car.train_and_evaluate(
+        "RecurrentPPO", "ppo_lstm", "ppo_lstm.yml", "SonarCarUTrap-v0", 0, list(maps), None,
+        hyper_overrides={"n_timesteps": 2048},
+    )  # fmt: skip
+    home = [len(path) < 401 for path in mine["paths"]]  # ended before the 400-step truncation
+    assert [outcome == "True" for outcome in outcomes[: len(maps)]] == home
+    assert mine["success"] == sum(home) / len(maps)
+
+
 def test_python_dash_m_works_the_same(tmp_path) -> None:
     run = subprocess.run(
         [sys.executable, "-m", "sb3_selfreflect", "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
