@@ -78,7 +78,10 @@ def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack:
     if "policy_kwargs" in entry:
         entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": th.nn})
     if isinstance(entry.get("learning_rate"), str):  # rl-zoo3's "lin_<initial>": linear to zero
-        entry["learning_rate"] = linear_schedule(float(entry["learning_rate"].split("_")[1]))
+        schedule, _, initial = entry["learning_rate"].partition("_")
+        if schedule != "lin":
+            raise ValueError(f"learning_rate={entry['learning_rate']!r}: a number or rl-zoo3's 'lin_<initial>'")
+        entry["learning_rate"] = linear_schedule(float(initial))
     algorithm = {"a2c": A2C, "ppo_lstm": RecurrentPPO}[algo]
     return algorithm(env=venv, seed=seed, device="cpu", **entry), venv
 
@@ -295,8 +298,21 @@ def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hy
 
 
 def key_values(items: list[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` arguments as a dict, each value read as YAML (``1e5``, ``true``, ``[0, 90]``)."""
-    return {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in items)}
+    """
+    ``KEY=VALUE`` arguments as a dict, each value read as YAML (``true``, ``[0, 90]``), and a string
+    that is a number as the number (YAML 1.1 reads ``3e-4`` and ``1e5`` as strings).
+    """
+
+    def read(text: str) -> Any:
+        value = yaml.safe_load(text)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                return value
+        return value
+
+    return {key: read(value) for key, value in (item.split("=", 1) for item in items)}
 
 
 def parser() -> argparse.ArgumentParser:

@@ -28,7 +28,6 @@ from typing import Any
 import bench_car
 import numpy as np
 import optuna
-import yaml
 
 VALIDATION = [900_000 + i for i in range(20)]
 WORLDS = {"a2c": ("a2c.yml", "SonarCar-v0"), "ppo_lstm": ("ppo_lstm.yml", "SonarCarUTrap-v0")}
@@ -124,15 +123,20 @@ def main() -> None:
     parser.add_argument("--seeds-per-trial", type=int, default=3)
     parser.add_argument("--steps", type=int, default=None, help="training steps per seed (default: the entry's)")
     parser.add_argument("--env", nargs="*", default=[], help="fixed world KEY=VALUE keywords: observe_turning=true")
+    parser.add_argument(
+        "--enqueue", nargs="*", default=[], help="a trial's parameters to try first, KEY=VALUE: n_envs=8 shaping=0.1"
+    )
     parser.add_argument("--storage", default="sqlite:///runs/tune_car.db")
     parser.add_argument("--study-name", default=None, help="default: a2c_sonar_car_reliable or ppo_lstm_u_trap")
     args = parser.parse_args()
     args.study_name = args.study_name or {"a2c": "a2c_sonar_car_reliable", "ppo_lstm": "ppo_lstm_u_trap"}[args.algo]
-    env_overrides = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.env)}
+    env_overrides = bench_car.key_values(args.env)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     study = optuna.create_study(
         storage=args.storage, study_name=args.study_name, direction="maximize", load_if_exists=True
     )
+    if args.enqueue:
+        study.enqueue_trial(bench_car.key_values(args.enqueue))
     share = np.array_split(np.arange(args.trials), args.workers)
     workers = [Process(target=work, args=(args, len(part), index, env_overrides)) for index, part in enumerate(share)]
     for worker in workers:

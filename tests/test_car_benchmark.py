@@ -70,3 +70,12 @@ def test_the_failure_picture_draws_the_missed_maps_of_the_seeds_below_ninety(scr
     assert image.shape == (240, 4 * 320, 3)  # one row of four tiles, the last one blank
     assert (image[:, 3 * 320 :] == 255).all() and not (image[:, :320] == 255).all()
     assert bench_car.failures(runs[2:], tmp_path / "none.png") == 0 and not (tmp_path / "none.png").exists()
+
+
+def test_command_line_values_read_as_yaml_with_numbers_as_numbers(scripts) -> None:
+    bench_car, _ = scripts
+    values = bench_car.key_values(["lr=3e-4", "n=1e5", "steps=2048", "on=true", "angles=[0, 90]", "policy=dict(a=1)"])
+    assert values == {"lr": 3e-4, "n": 1e5, "steps": 2048, "on": True, "angles": [0, 90], "policy": "dict(a=1)"}
+    entry = {**bench_car.zoo_entry("ppo_lstm.yml", "SonarCarUTrap-v0"), "learning_rate": "3e-4"}
+    with pytest.raises(ValueError, match=r"learning_rate='3e-4': a number or rl-zoo3's 'lin_<initial>'"):
+        bench_car.build("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
