@@ -12,6 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import yaml
 from stable_baselines3 import A2C
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -384,13 +385,15 @@ def test_the_live_view_moves_while_a_model_drives_and_stands_still_without(
     page("open", model=load_car_model(zoo_model))
     first = live_frame(browser)
     until(lambda: live_frame(browser) != first, 10, "a new frame of the driving car")
+    entry = yaml.safe_load((ROOT / "zoo_configs" / "a2c.yml").read_text())["SonarCar-v0"]
+    angles = [float(a) for a in entry["env_kwargs"].get("sonar_angles", (0.0, 45.0, -45.0))]
     sonars = until(
-        lambda: (
-            browser.find_element("id", "sonars").text.count(" m") == 3 and browser.find_element("id", "sonars").text
-        ),
+        lambda: (text := browser.find_element("id", "sonars").text).count(" m") == len(angles) and text,
         what="the sonars",
     )
-    assert all(0 <= float(v.strip(" m")) <= 2.0 for v in sonars.split(","))
+    readings = [item.split("°: ") for item in sonars.split(", ")]  # "30°: 1.23 m" each, in the model's order
+    assert [float(angle) for angle, _ in readings] == angles
+    assert all(0 <= float(distance.strip(" m")) <= 2.0 for _, distance in readings)
     assert "a2c (SonarCar-v0)" in browser.find_element("id", "model-name").text
     steps = browser.find_element("id", "train-steps")
     steps.clear()

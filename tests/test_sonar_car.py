@@ -94,6 +94,7 @@ def test_more_sonars_read_their_own_directions_before_the_angle() -> None:
     assert env.observation_space.shape == (7,) and env.observation_space.contains(obs)
     assert obs[:6] * 4 == pytest.approx([1.95, 1.95 * math.sqrt(2), 1.95 * math.sqrt(2), 3.0, 3.0, 1.0], abs=1e-3)
     assert obs[6] == pytest.approx(0.0, abs=1e-6) and len(info["sonars"]) == 6  # the angle comes last
+    assert info["sonar_angles"] == angles
     with pytest.raises(ValueError, match="at least one sonar"):
         SonarCarEnv(sonar_angles=())
 

@@ -75,7 +75,8 @@ class SonarCarEnv(gym.Env):
 
     ## Info
     ``is_success`` (target reached this step), ``sonars`` (the sonar distances, metres, as in the
-    observation), ``distance`` to the target, ``position``,
+    observation), ``sonar_angles`` (their directions, degrees from the heading), ``distance`` to the
+    target, ``position``,
     ``heading``, ``on_sand``, ``touching_wall``, ``map`` (its name).
 
     :param map: map name or file
@@ -159,6 +160,7 @@ class SonarCarEnv(gym.Env):
         self._episodes = 0
         self.speed, self.turn = speed, math.radians(turn_angle)
         self.sonar_angles = tuple(math.radians(a) for a in sonar_angles)
+        self._sonar_degrees = tuple(float(a) for a in sonar_angles)
         self.sonar_range, self.car_radius, self.target_radius = sonar_range, car_radius, target_radius
         self.life_penalty, self.approach_reward, self.sand_reward = life_penalty, approach_reward, sand_reward
         self.wall_reward, self.target_reward = wall_reward, target_reward
@@ -259,6 +261,7 @@ class SonarCarEnv(gym.Env):
     def _info(self, success: bool, on_sand: bool, touching: bool, sonars: list[float]) -> dict[str, Any]:
         return {
             "sonars": tuple(sonars),
+            "sonar_angles": self._sonar_degrees,
             "is_success": success,
             "distance": self._distance,
             "position": (self.x, self.y),

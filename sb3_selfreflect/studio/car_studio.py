@@ -54,7 +54,7 @@ class CarStudio:
         self._lock = threading.Lock()
         self._commands: queue.Queue[tuple[str, Any, Future]] = queue.Queue()
         self._state: dict[str, Any] = dict(
-            map=None, model=None, episode=0, step=0, successes=0, last_episode=None, sonars=None,
+            map=None, model=None, episode=0, step=0, successes=0, last_episode=None, sonars=None, sonar_angles=None,
             distance=None, training=None, notice=None, notice_kind="ok", notice_id=0,
         )  # fmt: skip
         self.model: CarModel | None = None
@@ -308,6 +308,7 @@ class CarStudio:
     def _show(self, frame: np.ndarray, info: dict[str, Any]) -> None:
         with self._lock:
             self._state["sonars"] = list(info["sonars"]) if "sonars" in info else None
+            self._state["sonar_angles"] = list(info["sonar_angles"]) if "sonar_angles" in info else None
             self._state["distance"] = info.get("distance")
         self.frame = frame
         self.publish(frame)

@@ -239,7 +239,9 @@ async function poll() {
     document.getElementById("episode").textContent = model
       ? `${state.episode}, step ${state.step}; ${state.successes} reached${lastEpisode}`
       : "no model driving";
-    document.getElementById("sonars").textContent = state.sonars ? state.sonars.map(metres).join(", ") : "–";
+    document.getElementById("sonars").textContent = state.sonars
+      ? state.sonars.map((distance, i) => `${state.sonar_angles[i]}°: ${metres(distance)}`).join(", ")
+      : "–";
     document.getElementById("distance").textContent = metres(state.distance);
     const training = state.training;
     const progress = document.getElementById("progress");
