@@ -131,7 +131,7 @@ def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_
             if policy == "random":
                 action = int(rng.integers(3))
             else:  # steer toward the target, blind to walls: turn while it lies more than 10 degrees off
-                off = float(obs[3]) * 180.0
+                off = float(obs[len(env.unwrapped.sonar_angles)]) * 180.0  # the angle follows the sonars
                 action = 1 if off > 10.0 else 2 if off < -10.0 else 0
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated

@@ -12,7 +12,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
-import yaml
 from stable_baselines3 import A2C
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -123,9 +122,11 @@ def test_a_model_is_found_as_enjoy_finds_it(zoo_model: Path, tmp_path: Path) -> 
     found = load_car_model(zoo_model)
     assert (found.algo, found.env_id) == ("a2c", "SonarCar-v0")
     assert found.hyperparams["frame_stack"] == 4 and found.env_kwargs["wall_mode"] == "block"
+    sonars = len(found.env_kwargs.get("sonar_angles", (0.0, 45.0, -45.0)))
     venv = found.make_env(_open_map(tmp_path))
     try:
-        assert venv.observation_space.shape == (16,) and find_vec_normalize(venv) is not None
+        # The saved world on the drawn map: 4 stacked frames of the entry's sonars and the angle.
+        assert venv.observation_space.shape == (4 * (sonars + 1),) and find_vec_normalize(venv) is not None
         assert not find_vec_normalize(venv).training  # type: ignore[union-attr]
     finally:
         venv.close()
@@ -385,8 +386,7 @@ def test_the_live_view_moves_while_a_model_drives_and_stands_still_without(
     page("open", model=load_car_model(zoo_model))
     first = live_frame(browser)
     until(lambda: live_frame(browser) != first, 10, "a new frame of the driving car")
-    entry = yaml.safe_load((ROOT / "zoo_configs" / "a2c.yml").read_text())["SonarCar-v0"]
-    angles = [float(a) for a in entry["env_kwargs"].get("sonar_angles", (0.0, 45.0, -45.0))]
+    angles = [float(a) for a in load_car_model(zoo_model).env_kwargs.get("sonar_angles", (0.0, 45.0, -45.0))]
     sonars = until(
         lambda: (text := browser.find_element("id", "sonars").text).count(" m") == len(angles) and text,
         what="the sonars",

@@ -4,11 +4,15 @@ SonarCar-v0:
   env_kwargs:
     map: random
     wall_mode: block
+    # Seven sonars every 30 degrees over the front half instead of the article's three at 0 and
+    # +-45: the car sees the wall beside it. Held-out maps, 100K steps, seeds 0-19 at >= 90 %:
+    # 20/20 against 16/20 with three (19/20 with five; seeds 20-39: 18/20). docs/history/BENCHMARKS.md.
+    sonar_angles: [0, 30, -30, 60, -60, 90, -90]
   # The last 4 observations: a car pressed against a wall sees the same one again and again, which
   # one observation cannot tell (held-out maps, 10 seeds: 9 at >= 90 % against 7; docs/history/BENCHMARKS.md).
   frame_stack: 4
   n_envs: 8
-  n_timesteps: !!float 5e4
+  n_timesteps: 100000
   policy: 'MlpPolicy'
   normalize: true
   n_steps: 8
