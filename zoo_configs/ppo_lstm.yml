@@ -20,10 +20,15 @@ SonarCarUTrap-v0:
     approach_reward: 0.1
     life_penalty: -0.2
   n_envs: 8
-  n_timesteps: !!float 1e5
+  # 1M steps with a 64-unit LSTM on one minibatch of each 512-step rollout: 1750 steps/s here
+  # (the default 256 units and minibatches of 128: 470/s). Held-out U-traps, seeds 0-1: 0.85, 1.00
+  # (100K steps of the default LSTM: 0.25, 0.75). docs/history/BENCHMARKS.md, issue 24.
+  n_timesteps: 1000000
   policy: 'MlpLstmPolicy'
+  policy_kwargs: "dict(lstm_hidden_size=64)"
   normalize: true
   n_steps: 64
+  batch_size: 512
   n_epochs: 4
   gamma: 0.97
   ent_coef: 0.01
