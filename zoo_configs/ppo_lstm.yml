@@ -20,9 +20,10 @@ SonarCarUTrap-v0:
     approach_reward: 0.1
     life_penalty: -0.2
   n_envs: 8
-  # 1M steps with a 64-unit LSTM on one minibatch of each 512-step rollout: 1750 steps/s here
-  # (the default 256 units and minibatches of 128: 470/s). Held-out U-traps, seeds 0-1: 0.85, 1.00
-  # (100K steps of the default LSTM: 0.25, 0.75). docs/history/BENCHMARKS.md, issue 24.
+  # 1M steps with a 64-unit LSTM on one minibatch of each 512-step rollout: ~1300 steps/s here, 13 min
+  # (the default 256 units and minibatches of 128: 470/s). Held-out U-traps, seeds 0-5: 0.85, 1.00,
+  # 0.90, 0.70, 0.90, 0.95 (100K steps of the default LSTM, seeds 0-4: 0.25, 0.75, 0.65, 0.85, 0.75).
+  # docs/history/BENCHMARKS.md, issue 24.
   n_timesteps: 1000000
   policy: 'MlpLstmPolicy'
   policy_kwargs: "dict(lstm_hidden_size=64)"
