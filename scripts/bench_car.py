@@ -9,7 +9,7 @@ SonarCarUTrap-v0 entries of zoo_configs/. Writes learning curves and trajectory 
     python scripts/bench_car.py --seeds 10 --u-seeds 10 --out runs/bench_car
     python scripts/bench_car.py --only u_family --u-seeds 10 --out runs/bench_car
     python scripts/bench_car.py --only held_out --seeds 20 --held-out-env observe_turning=true --out runs/bench_car
-    python scripts/bench_car.py --only u_family --u-learners RecurrentPPO --u-env depth_curriculum=100 --out runs/bench_car
+    python scripts/bench_car.py --only u_family --u-learners RecurrentPPO --u-env depth_curriculum=100 --out runs/u
 
 ``--held-out-env``/``--u-env`` change the world (its keywords: more sonars, the distance, the
 turning, the curriculum; docs/WORLDS.md) and ``--held-out-hyper``/``--u-hyper`` the learner's
