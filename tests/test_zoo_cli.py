@@ -205,7 +205,8 @@ def test_yaml_env_kwargs_reach_the_evaluation_env(tmp_path) -> None:
         hyperparams, _ = manager.read_hyperparameters()
         manager._preprocess_hyperparams(hyperparams)
         managers[name] = manager
-    expected = {"map": "random", "wall_mode": "block"}
+    expected = yaml.safe_load((CONFIGS / "a2c.yml").read_text())["SonarCar-v0"]["env_kwargs"]
+    assert {"map": "random", "wall_mode": "block"}.items() <= expected.items()
     assert managers["stock"].env_kwargs == expected and managers["stock"].eval_env_kwargs == {}, "the rl-zoo3 flaw"
     assert managers["mended"].eval_env_kwargs == expected
 
