@@ -40,6 +40,7 @@ from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, 
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
 SECTIONS = ("speed", "held_out", "u_family")
+MAX_EPISODE_STEPS = 400  # both ids' truncation: a path of 401 points ran out of time
 # The U-trap family's learners: (rl-zoo3 algorithm, config file, frames stacked or None).
 U_FAMILY: dict[str, tuple[str, str, int | None]] = {
     "A2C": ("a2c", "a2c.yml", None),
@@ -132,13 +133,14 @@ def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_
     successes = []
     for map_seed in map_seeds:
         env = gym.make(env_id, **{**env_kwargs, "map_seed": map_seed})
+        angle = len(env.unwrapped.sonar_angles)  # the angle to the target follows the sonars
         obs, info = env.reset(seed=0)
         done = False
         while not done:
             if policy == "random":
                 action = int(rng.integers(3))
             else:  # steer toward the target, blind to walls: turn while it lies more than 10 degrees off
-                off = float(obs[len(env.unwrapped.sonar_angles)]) * 180.0  # the angle follows the sonars
+                off = float(obs[angle]) * 180.0
                 action = 1 if off > 10.0 else 2 if off < -10.0 else 0
             obs, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
@@ -173,12 +175,13 @@ def train_and_evaluate(
                     curve.append((self.num_timesteps, float(info["is_success"])))
             return True
 
+    steps = int(entry["n_timesteps"])
     start = time.perf_counter()
-    model.learn(int(float(entry["n_timesteps"])), callback=Curve())
+    model.learn(steps, callback=Curve())
     seconds = time.perf_counter() - start
     success, paths = evaluate(model, venv, env_id, entry.get("env_kwargs") or {}, map_seeds, deterministic)
     return dict(
-        variant=variant, env_id=env_id, algo=algo, seed=seed, steps=int(float(entry["n_timesteps"])), success=success,
+        variant=variant, env_id=env_id, algo=algo, seed=seed, steps=steps, success=success,
         seconds=seconds, curve=curve, paths=paths, maps=map_seeds,
     )  # fmt: skip
 
@@ -244,6 +247,11 @@ def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     return env.render()
 
 
+def reached(path: list) -> bool:
+    """Whether an evaluation episode's path reached the target: it ended before the 400-step truncation."""
+    return len(path) <= MAX_EPISODE_STEPS
+
+
 def failures(runs: list[dict[str, Any]], path: Path, limit: int = 24) -> int:
     """
     One picture of the failed held-out episodes of every run below 0.90 (up to ``limit``, worst
@@ -258,7 +266,7 @@ def failures(runs: list[dict[str, Any]], path: Path, limit: int = 24) -> int:
         if run["success"] >= 0.9:
             break
         for index, (map_seed, points) in enumerate(zip(run["maps"], run["paths"])):
-            if len(points) == 401 and len(tiles) < limit:  # truncated at 400 steps: not home
+            if not reached(points) and len(tiles) < limit:
                 tile = cv2.resize(trajectory(run, index), (320, 240), interpolation=cv2.INTER_AREA)
                 label = f"seed {run['seed']}, map {map_seed}"
                 cv2.putText(tile, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
@@ -292,8 +300,7 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
         figure.tight_layout()
         figure.savefig(out / f"{prefix}_learning_curves.png", dpi=110)
         best = max(mine, key=lambda r: r["success"])
-        # Solved: ended before the 400-step truncation (a path of 401 points).
-        solved = [i for i, points in enumerate(best["paths"]) if len(points) < 401]
+        solved = [i for i, points in enumerate(best["paths"]) if reached(points)]
         picture = trajectory(best, solved[0] if solved else 0)
         cv2.imwrite(str(out / f"{prefix}_trajectory.png"), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
         failures(mine, out / f"{prefix}_failures.png")

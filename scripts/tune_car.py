@@ -22,15 +22,15 @@ trials), so a hopeless configuration costs one seed, not all of them.
 
 import argparse
 import sys
+from collections.abc import Callable
 from multiprocessing import Process
-from typing import Any
+from typing import Any, NamedTuple
 
 import bench_car
 import numpy as np
 import optuna
 
 VALIDATION = [900_000 + i for i in range(20)]
-WORLDS = {"a2c": ("a2c.yml", "SonarCar-v0"), "ppo_lstm": ("ppo_lstm.yml", "SonarCarUTrap-v0")}
 
 
 def sample_a2c(trial: optuna.Trial) -> dict[str, Any]:
@@ -75,12 +75,24 @@ def sample_ppo_lstm(trial: optuna.Trial) -> dict[str, Any]:
     return entry
 
 
-SAMPLERS = {"a2c": sample_a2c, "ppo_lstm": sample_ppo_lstm}
+class Space(NamedTuple):
+    """A learner's search: its zoo file, its world, its sampler and the default study name."""
+
+    algo_file: str
+    env_id: str
+    sampler: Callable[[optuna.Trial], dict[str, Any]]
+    study_name: str
+
+
+SPACES = {
+    "a2c": Space("a2c.yml", "SonarCar-v0", sample_a2c, "a2c_sonar_car_reliable"),
+    "ppo_lstm": Space("ppo_lstm.yml", "SonarCarUTrap-v0", sample_ppo_lstm, "ppo_lstm_u_trap"),
+}
 
 
 def sample(trial: optuna.Trial, algo: str, steps: int | None, env_overrides: dict[str, Any]) -> dict[str, Any]:
     """The trial's entry, with the command line's budget and world keywords."""
-    entry = SAMPLERS[algo](trial)
+    entry = SPACES[algo].sampler(trial)
     entry["env_kwargs"] = {**entry["env_kwargs"], **env_overrides}
     if steps is not None:
         entry["n_timesteps"] = steps
@@ -90,7 +102,7 @@ def sample(trial: optuna.Trial, algo: str, steps: int | None, env_overrides: dic
 def objective(trial: optuna.Trial, algo: str, seeds: int, steps: int | None, env_overrides: dict[str, Any]) -> float:
     import envs  # noqa: F401  (registers the ids)
 
-    env_id = WORLDS[algo][1]
+    env_id = SPACES[algo].env_id
     entry = sample(trial, algo, steps, env_overrides)
     successes = []
     for seed in range(seeds):
@@ -117,7 +129,7 @@ def work(args: argparse.Namespace, trials: int, worker: int, env_overrides: dict
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algo", choices=list(WORLDS), default="a2c", help="the learner and its world")
+    parser.add_argument("--algo", choices=list(SPACES), default="a2c", help="the learner and its world")
     parser.add_argument("--trials", type=int, default=30, help="trials per run of this command, over its workers")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seeds-per-trial", type=int, default=3)
@@ -129,7 +141,7 @@ def main() -> None:
     parser.add_argument("--storage", default="sqlite:///runs/tune_car.db")
     parser.add_argument("--study-name", default=None, help="default: a2c_sonar_car_reliable or ppo_lstm_u_trap")
     args = parser.parse_args()
-    args.study_name = args.study_name or {"a2c": "a2c_sonar_car_reliable", "ppo_lstm": "ppo_lstm_u_trap"}[args.algo]
+    args.study_name = args.study_name or SPACES[args.algo].study_name
     env_overrides = bench_car.key_values(args.env)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     study = optuna.create_study(
@@ -150,7 +162,7 @@ def main() -> None:
         seeds = trial.user_attrs["successes"]
         print(f"trial {trial.number}: worst seed {trial.value:.2f}, seeds {seeds}, {trial.params}")
     best = study.best_trial
-    print(f"best: trial {best.number}, as a {WORLDS[args.algo][0]} entry:")
+    print(f"best: trial {best.number}, as a {SPACES[args.algo].algo_file} entry:")
     entry = sample(optuna.trial.FixedTrial(best.params), args.algo, args.steps, env_overrides)
     print("\n".join(f"  {key}: {value}" for key, value in entry.items()))
 
