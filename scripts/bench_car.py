@@ -10,11 +10,13 @@ SonarCarUTrap-v0 entries of zoo_configs/. Writes learning curves and trajectory 
     python scripts/bench_car.py --only u_family --u-seeds 10 --out runs/bench_car
     python scripts/bench_car.py --only held_out --seeds 20 --held-out-env observe_turning=true --out runs/bench_car
     python scripts/bench_car.py --only u_family --u-learners RecurrentPPO --u-env depth_curriculum=100 --out runs/u
+    python scripts/bench_car.py --only u_family --u-learners RecurrentPPO --curve-every 100000 --out runs/u
 
 ``--held-out-env``/``--u-env`` change the world (its keywords: more sonars, the distance, the
 turning, the curriculum; docs/WORLDS.md) and ``--held-out-hyper``/``--u-hyper`` the learner's
 hyperparameters, on top of the zoo entry. The seeds below 0.90 have their failed held-out episodes
-drawn in ``<out>/<world>_failures.png``.
+drawn in ``<out>/<world>_failures.png``. ``--curve-every N`` evaluates on the held-out maps every N
+training steps as well (``<out>/<world>_held_out_curves.png``).
 
 Training jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process
 pool (docs/SCALING.md); each job's result is written under ``--out/jobs`` as it ends, under a
@@ -159,30 +161,49 @@ def train_and_evaluate(
     env_overrides: dict[str, Any] | None = None,
     hyper_overrides: dict[str, Any] | None = None,
     deterministic: bool = True,
+    curve_every: int = 0,
 ) -> dict[str, Any]:
+    """
+    Train one seed of a zoo entry and evaluate it on ``map_seeds``.
+
+    :param curve_every: also evaluate on ``map_seeds`` every this many steps while training (0:
+        never), into ``held_out_curve``; the evaluations act greedily, so the training is the same
+        with or without them, and their time is not counted in ``seconds``
+    :return: the run: final ``success`` and ``paths``, the training episodes' success ``curve``
+        and the ``held_out_curve`` as (steps, success) pairs
+    """
     from stable_baselines3.common.callbacks import BaseCallback
 
     import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
 
     entry = effective_entry(algo_file, env_id, env_overrides or {}, hyper_overrides or {})
     model, venv = build(algo, entry, env_id, seed, frame_stack)
+    env_kwargs = entry.get("env_kwargs") or {}
     curve: list[tuple[int, float]] = []
+    held_out_curve: list[tuple[int, float]] = []
+    evaluating = 0.0
 
-    class Curve(BaseCallback):
+    class Curves(BaseCallback):
         def _on_step(self) -> bool:
+            nonlocal evaluating
             for info, done in zip(self.locals["infos"], self.locals["dones"]):
                 if done:
                     curve.append((self.num_timesteps, float(info["is_success"])))
+            if curve_every and self.num_timesteps >= curve_every * (len(held_out_curve) + 1):
+                start = time.perf_counter()
+                held_out = evaluate(model, venv, env_id, env_kwargs, map_seeds, deterministic=True)[0]
+                held_out_curve.append((self.num_timesteps, held_out))
+                evaluating += time.perf_counter() - start
             return True
 
     steps = int(entry["n_timesteps"])
     start = time.perf_counter()
-    model.learn(steps, callback=Curve())
-    seconds = time.perf_counter() - start
-    success, paths = evaluate(model, venv, env_id, entry.get("env_kwargs") or {}, map_seeds, deterministic)
+    model.learn(steps, callback=Curves())
+    seconds = time.perf_counter() - start - evaluating
+    success, paths = evaluate(model, venv, env_id, env_kwargs, map_seeds, deterministic)
     return dict(
         variant=variant, env_id=env_id, algo=algo, seed=seed, steps=steps, success=success,
-        seconds=seconds, curve=curve, paths=paths, maps=map_seeds,
+        seconds=seconds, curve=curve, held_out_curve=held_out_curve, paths=paths, maps=map_seeds,
     )  # fmt: skip
 
 
@@ -233,6 +254,30 @@ def learning_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> None:
     axis.legend(fontsize=8)
 
 
+def held_out_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> bool:
+    """
+    Held-out success against training steps per run (thin), and the median over the runs with a
+    point at every step of the first run's curve (thick).
+
+    :return: whether any run has a held-out curve
+    """
+    curves = [np.array(run["held_out_curve"]) for run in runs if run.get("held_out_curve")]
+    if not curves:
+        return False
+    for points in curves:
+        axis.plot(points[:, 0], points[:, 1], color="tab:green", alpha=0.3, linewidth=1)
+    length = min(len(points) for points in curves)
+    median = np.median([points[:length, 1] for points in curves], axis=0)
+    axis.plot(curves[0][:length, 0], median, color="tab:green", linewidth=2.5, label=f"median of {len(curves)} seeds")
+    axis.axhline(0.9, color="grey", linestyle="--", linewidth=1)
+    axis.set_xlabel("environment steps")
+    axis.set_ylabel("success on the held-out maps (greedy)")
+    axis.set_ylim(-0.02, 1.02)
+    axis.set_title(title)
+    axis.legend(fontsize=8)
+    return True
+
+
 def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
     entry = zoo_entry(U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
@@ -281,8 +326,9 @@ def failures(runs: list[dict[str, Any]], path: Path, limit: int = 24) -> int:
 
 def pictures(runs: list[dict[str, Any]], out: Path) -> None:
     """
-    Learning curves, the best run's trajectory on a held-out map it solved, and the failed episodes
-    of the runs below 0.90 (``<world>_failures.png``), per world.
+    Learning curves (held-out ones in ``<world>_held_out_curves.png`` when measured), the best
+    run's trajectory on a held-out map it solved, and the failed episodes of the runs below 0.90
+    (``<world>_failures.png``), per world.
     """
     import cv2
     from matplotlib.figure import Figure
@@ -299,6 +345,10 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
         learning_curves(mine, figure.subplots(), title)
         figure.tight_layout()
         figure.savefig(out / f"{prefix}_learning_curves.png", dpi=110)
+        figure = Figure(figsize=(8, 4.5))
+        if held_out_curves(mine, figure.subplots(), title):
+            figure.tight_layout()
+            figure.savefig(out / f"{prefix}_held_out_curves.png", dpi=110)
         best = max(mine, key=lambda r: r["success"])
         solved = [i for i, points in enumerate(best["paths"]) if reached(points)]
         picture = trajectory(best, solved[0] if solved else 0)
@@ -351,6 +401,9 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--stochastic-eval", action="store_true", help="sampled held-out actions (as enjoy --stochastic)"
     )
+    parser.add_argument(
+        "--curve-every", type=int, default=0, help="held-out success every N training steps (0: at the end only)"
+    )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
     add_sweep_arguments(parser)
@@ -381,14 +434,15 @@ def main() -> None:
             f"(max {max(times):.1f} s)"
         )
     jobs = []
+    curve = f"_curve{args.curve_every}" if args.curve_every else ""  # results without the curve are another job
     if "held_out" in args.only:
         maps_env, maps_hyper = key_values(args.held_out_env), key_values(args.held_out_hyper)
         for seed in range(args.seeds):
             kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
             digest = configuration("a2c.yml", "SonarCar-v0", maps_env, maps_hyper)
-            folder = f"a2c_{digest}{'_stochastic' if args.stochastic_eval else ''}"
+            folder = f"a2c_{digest}{'_stochastic' if args.stochastic_eval else ''}{curve}"
             kwargs.update(seed=seed, map_seeds=HELD_OUT, deterministic=not args.stochastic_eval)
-            kwargs.update(env_overrides=maps_env, hyper_overrides=maps_hyper)
+            kwargs.update(env_overrides=maps_env, hyper_overrides=maps_hyper, curve_every=args.curve_every)
             jobs.append(Job(f"held_out/{folder}/seed_{seed}", kwargs))
     overrides, hyper = key_values(args.u_env), key_values(args.u_hyper)
     if "u_family" in args.only:
@@ -398,9 +452,10 @@ def main() -> None:
             for seed in range(args.u_seeds):
                 kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")
                 folder = f"{algo}{'_stack' + str(frames) if frames else ''}_{digest}"
-                key = f"u_family/{folder}{'_stochastic' if args.stochastic_eval else ''}/seed_{seed}"
+                key = f"u_family/{folder}{'_stochastic' if args.stochastic_eval else ''}{curve}/seed_{seed}"
                 kwargs.update(frame_stack=frames, seed=seed, map_seeds=HELD_OUT, env_overrides=overrides)
                 kwargs.update(hyper_overrides=hyper, deterministic=not args.stochastic_eval)
+                kwargs.update(curve_every=args.curve_every)
                 jobs.append(Job(key, kwargs))
     sweep = run_sweep(train_and_evaluate, jobs, out / "jobs", args.workers, args.backend, args.address)
     runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]

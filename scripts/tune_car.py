@@ -65,7 +65,8 @@ def sample_ppo_lstm(trial: optuna.Trial) -> dict[str, Any]:
         n_epochs=trial.suggest_categorical("n_epochs", [2, 4, 8]),
         gamma=1 - trial.suggest_float("one_minus_gamma", 0.005, 0.05, log=True),
         gae_lambda=trial.suggest_float("gae_lambda", 0.8, 1.0),
-        ent_coef=trial.suggest_float("ent_coef", 1e-4, 3e-2, log=True),
+        # 1e-3 stopped exploring before the U was learnt, 3e-2 learnt it (docs/history/BENCHMARKS.md).
+        ent_coef=trial.suggest_float("ent_coef", 1e-3, 1e-1, log=True),
         learning_rate=f"lin_{learning_rate:.3g}" if linear else learning_rate,
     )
     entry["env_kwargs"] = {**entry["env_kwargs"], "approach_reward": shaping, "life_penalty": -2 * shaping}

@@ -72,6 +72,28 @@ def test_the_failure_picture_draws_the_missed_maps_of_the_seeds_below_ninety(scr
     assert bench_car.failures(runs[2:], tmp_path / "none.png") == 0 and not (tmp_path / "none.png").exists()
 
 
+def test_a_held_out_curve_leaves_the_training_as_it_was(scripts, tmp_path) -> None:
+    bench_car, _ = scripts
+    run = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCarUTrap-v0", seed=3, frame_stack=None)
+    run.update(map_seeds=[1_000_005, 1_000_006], hyper_overrides={"n_timesteps": 96, "n_envs": 2})
+    plain = bench_car.train_and_evaluate(**run)
+    measured = bench_car.train_and_evaluate(**run, curve_every=32)
+    assert plain["held_out_curve"] == [] and [steps for steps, _ in measured["held_out_curve"]] == [32, 64, 96]
+    assert all(success in (0.0, 0.5, 1.0) for _, success in measured["held_out_curve"])
+    # Greedy evaluations between updates change nothing: the same final cars, step by step.
+    assert measured["paths"] == plain["paths"] and measured["curve"] == plain["curve"]
+    from matplotlib.figure import Figure
+
+    runs = [measured, {**measured, "seed": 4, "held_out_curve": [(32, 1.0), (64, 1.0)]}]
+    axis = Figure().subplots()
+    assert bench_car.held_out_curves(runs, axis, "U")
+    median = axis.lines[2]  # two runs, then their median over the steps both have
+    first = [success for _, success in measured["held_out_curve"][:2]]
+    assert list(median.get_xdata()) == [32, 64]
+    assert list(median.get_ydata()) == pytest.approx([(first[0] + 1.0) / 2, (first[1] + 1.0) / 2])
+    assert not bench_car.held_out_curves([plain], Figure().subplots(), "U")
+
+
 def test_command_line_values_read_as_yaml_with_numbers_as_numbers(scripts) -> None:
     bench_car, _ = scripts
     values = bench_car.key_values(["lr=3e-4", "n=1e5", "steps=2048", "on=true", "angles=[0, 90]", "policy=dict(a=1)"])
