@@ -168,7 +168,8 @@ def train_and_evaluate(
 
     :param curve_every: also evaluate on ``map_seeds`` every this many steps while training (0:
         never), into ``held_out_curve``; the evaluations act greedily, so the training is the same
-        with or without them, and their time is not counted in ``seconds``
+        with or without them, and their time is not counted in ``seconds``. Each sees the policy
+        of the rollout under way, before its update (the last point is one update short of the end).
     :return: the run: final ``success`` and ``paths``, the training episodes' success ``curve``
         and the ``held_out_curve`` as (steps, success) pairs
     """
@@ -268,7 +269,8 @@ def held_out_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> bool:
         axis.plot(points[:, 0], points[:, 1], color="tab:green", alpha=0.3, linewidth=1)
     length = min(len(points) for points in curves)
     median = np.median([points[:length, 1] for points in curves], axis=0)
-    axis.plot(curves[0][:length, 0], median, color="tab:green", linewidth=2.5, label=f"median of {len(curves)} seeds")
+    label = f"median of {len(curves)} seeds" if len(curves) > 1 else "one seed"
+    axis.plot(curves[0][:length, 0], median, color="tab:green", linewidth=2.5, label=label)
     axis.axhline(0.9, color="grey", linestyle="--", linewidth=1)
     axis.set_xlabel("environment steps")
     axis.set_ylabel("success on the held-out maps (greedy)")
