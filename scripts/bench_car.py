@@ -436,13 +436,14 @@ def main() -> None:
             f"(max {max(times):.1f} s)"
         )
     jobs = []
-    curve = f"_curve{args.curve_every}" if args.curve_every else ""  # results without the curve are another job
+    # A job evaluated otherwise (sampled, or with a curve) is another job than the same training's plain one.
+    suffix = ("_stochastic" if args.stochastic_eval else "") + (f"_curve{args.curve_every}" if args.curve_every else "")
     if "held_out" in args.only:
         maps_env, maps_hyper = key_values(args.held_out_env), key_values(args.held_out_hyper)
         for seed in range(args.seeds):
             kwargs = dict(variant="A2C", algo="a2c", algo_file="a2c.yml", env_id="SonarCar-v0", frame_stack=None)
             digest = configuration("a2c.yml", "SonarCar-v0", maps_env, maps_hyper)
-            folder = f"a2c_{digest}{'_stochastic' if args.stochastic_eval else ''}{curve}"
+            folder = f"a2c_{digest}{suffix}"
             kwargs.update(seed=seed, map_seeds=HELD_OUT, deterministic=not args.stochastic_eval)
             kwargs.update(env_overrides=maps_env, hyper_overrides=maps_hyper, curve_every=args.curve_every)
             jobs.append(Job(f"held_out/{folder}/seed_{seed}", kwargs))
@@ -454,7 +455,7 @@ def main() -> None:
             for seed in range(args.u_seeds):
                 kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")
                 folder = f"{algo}{'_stack' + str(frames) if frames else ''}_{digest}"
-                key = f"u_family/{folder}{'_stochastic' if args.stochastic_eval else ''}{curve}/seed_{seed}"
+                key = f"u_family/{folder}{suffix}/seed_{seed}"
                 kwargs.update(frame_stack=frames, seed=seed, map_seeds=HELD_OUT, env_overrides=overrides)
                 kwargs.update(hyper_overrides=hyper, deterministic=not args.stochastic_eval)
                 kwargs.update(curve_every=args.curve_every)
