@@ -92,11 +92,16 @@ def test_algorithm_gradients_mask_the_winner_only() -> None:
 
 
 @pytest.mark.parametrize(
-    ("actor_activation", "critic_activation", "critic_head"),
-    [("sigmoid", "sigmoid", "weighted"), ("sigmoid", "linear", "weighted"), ("linear", "linear", "unit")],
+    ("actor_activation", "critic_activation", "critic_head", "layer_norm"),
+    [
+        ("sigmoid", "sigmoid", "weighted", False),
+        ("sigmoid", "linear", "weighted", False),
+        ("linear", "linear", "unit", False),
+        ("linear", "linear", "unit", True),
+    ],
 )
 def test_hidden_layer_gradients_match_finite_differences(
-    actor_activation: str, critic_activation: str, critic_head: str
+    actor_activation: str, critic_activation: str, critic_head: str, layer_norm: bool
 ) -> None:
     th.manual_seed(0)
     space = ScriptedFeatureEnv(*scripted_episode()).observation_space
@@ -108,6 +113,7 @@ def test_hidden_layer_gradients_match_finite_differences(
         actor_activation=actor_activation,
         critic_activation=critic_activation,
         critic_head=critic_head,
+        layer_norm=layer_norm,
         actor_init_std=0.7,
     ).double()
     obs = th.as_tensor(np.random.default_rng(1).uniform(0, 1, (1, K)))

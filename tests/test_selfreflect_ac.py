@@ -309,6 +309,30 @@ def test_non_finite_input_names_the_step(env_class, message: str) -> None:
         model.learn(5)
 
 
+def test_layer_norm_standardises_each_hidden_layer_before_its_activation(tmp_path) -> None:
+    kwargs = dict(net_arch=[16, 8], layer_norm=True)
+    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), seed=0, policy_kwargs=kwargs)
+    hidden = [m for m in model.policy.actor_net if isinstance(m, th.nn.Linear)][:-1]
+    kinds = [type(m).__name__ for m in model.policy.actor_net]
+    assert kinds == ["Linear", "LayerNorm", "Tanh", "Linear", "LayerNorm", "Tanh", "Linear"]
+    norms = [m for m in model.policy.actor_net if isinstance(m, th.nn.LayerNorm)]
+    assert [n.normalized_shape for n in norms] == [(16,), (8,)]
+    seen: dict[str, list[np.ndarray]] = {"linear": [], "norm": []}
+    for name, modules in (("linear", hidden), ("norm", norms)):
+        for module in modules:
+            module.register_forward_hook(lambda m, args, out, name=name: seen[name].append(out.detach().numpy()))
+    model.policy.q_values(th.as_tensor(np.random.default_rng(0).normal(size=(5, 4)), dtype=th.float32))
+    for linear, norm in zip(seen["linear"], seen["norm"]):  # what each hidden activation receives
+        centred = linear - linear.mean(axis=1, keepdims=True)
+        expected = centred / np.sqrt(linear.var(axis=1, keepdims=True) + 1e-5)  # torch's default eps
+        np.testing.assert_allclose(norm, expected, rtol=1e-4, atol=1e-5)
+    model.learn(300)
+    model.save(tmp_path / "model.zip")
+    loaded = SelfReflectAC.load(tmp_path / "model.zip")
+    assert loaded.policy.layer_norm
+    np.testing.assert_array_equal(parameters(model), parameters(loaded))
+
+
 def test_bad_spaces_and_settings_are_named() -> None:
     with pytest.raises(ValueError, match=r"Discrete action space.*Box"):
         SelfReflectAC("BlendedPolicy", gym.make("Pendulum-v1"))

@@ -42,6 +42,9 @@ class BlendedPolicy(BasePolicy):
     :param net_arch: sizes of hidden layers before the actor layer (default ``[64, 64]``, as SB3's
         ``MlpPolicy``; ``[]``: none, as in the paper)
     :param activation_fn: activation of the hidden layers
+    :param layer_norm: standardise each hidden layer's pre-activations across its units (a layer norm
+        without learned scale or shift, as streaming deep RL's networks, Elsayed et al. 2024): one
+        sample's large step then shifts the other states' hidden activity less
     :param with_bias: give every actor layer a bias (the paper: none)
     :param actor_activation: ``"sigmoid"`` (the paper: Q(i) in (0, 1)) or ``"linear"`` (Q(i) = Σ_k F(k) θ(i, k),
         action values of any sign and size that never saturate)
@@ -68,6 +71,7 @@ class BlendedPolicy(BasePolicy):
         action_space: spaces.Space,
         net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.Tanh,
+        layer_norm: bool = False,
         with_bias: bool = True,
         actor_activation: ActorActivation = "linear",
         critic_activation: CriticActivation = "linear",
@@ -104,6 +108,7 @@ class BlendedPolicy(BasePolicy):
         )
         self.net_arch = [64, 64] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
+        self.layer_norm = layer_norm
         self.with_bias = with_bias
         self.actor_activation = actor_activation
         self.critic_activation = critic_activation
@@ -117,6 +122,13 @@ class BlendedPolicy(BasePolicy):
         self.features_dim = self.features_extractor.features_dim
         self.feature_normalizer = RunningMeanVar((self.features_dim,)) if normalize_features else None
         layers = create_mlp(self.features_dim, self.n_actions, self.net_arch, activation_fn, with_bias=with_bias)
+        if layer_norm:  # after each hidden Linear, before its activation; none after the actor layer
+            normed: list[nn.Module] = []
+            for layer in layers[:-1]:
+                normed.append(layer)
+                if isinstance(layer, nn.Linear):
+                    normed.append(nn.LayerNorm(layer.out_features, elementwise_affine=False))
+            layers = [*normed, layers[-1]]
         squash = [nn.Sigmoid()] if actor_activation == "sigmoid" else []
         self.actor_net = nn.Sequential(*layers, *squash)
         critic_inputs = 1 if critic_head == "unit" else self.n_actions
@@ -140,6 +152,7 @@ class BlendedPolicy(BasePolicy):
         data.update(
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
+            layer_norm=self.layer_norm,
             with_bias=self.with_bias,
             actor_activation=self.actor_activation,
             critic_activation=self.critic_activation,
