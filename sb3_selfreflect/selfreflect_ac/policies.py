@@ -43,8 +43,8 @@ class BlendedPolicy(BasePolicy):
         ``MlpPolicy``; ``[]``: none, as in the paper)
     :param activation_fn: activation of the hidden layers
     :param layer_norm: standardise each hidden layer's pre-activations across its units (a layer norm
-        without learned scale or shift, as streaming deep RL's networks, Elsayed et al. 2024): one
-        sample's large step then shifts the other states' hidden activity less
+        without learned scale or shift, as streaming deep RL's networks, Elsayed et al. 2024); it
+        kept CartPole's greedy policy solved and cost slippery FrozenLake (``docs/history/BENCHMARKS.md``)
     :param with_bias: give every actor layer a bias (the paper: none)
     :param actor_activation: ``"sigmoid"`` (the paper: Q(i) in (0, 1)) or ``"linear"`` (Q(i) = Σ_k F(k) θ(i, k),
         action values of any sign and size that never saturate)
