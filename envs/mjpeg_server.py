@@ -1,6 +1,7 @@
 """A camera served as an MJPEG stream over HTTP (``multipart/x-mixed-replace``), as a Raspberry Pi serves one."""
 
 import threading
+from collections.abc import Callable
 from functools import partial
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
@@ -18,9 +19,20 @@ class MJPEGServer:
     :param host: address to bind (127.0.0.1: this machine only)
     :param port: TCP port (0: any free one, see :attr:`port`)
     :param quality: JPEG quality
+    :param authorize: called with each request; a string it returns refuses the request with 403 and
+        that message (None: every request is served)
+    :param timeout: seconds a viewer may leave a read or a write of its connection waiting before it
+        is dropped (None: no limit)
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 8000, quality: int = 85) -> None:
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = 8000,
+        quality: int = 85,
+        authorize: Callable[[BaseHTTPRequestHandler], str | None] | None = None,
+        timeout: float | None = 10.0,
+    ) -> None:
         self.host, self.quality = host, quality
         self.frozen = False
         self._jpeg: bytes | None = None
@@ -34,7 +46,10 @@ class MJPEGServer:
                 return  # quiet
 
             def do_GET(self) -> None:
-                if self.path.startswith("/snapshot.jpg") and server._jpeg is not None:
+                refusal = authorize(self) if authorize is not None else None
+                if refusal is not None:
+                    self.send_error(403, refusal)
+                elif self.path.startswith("/snapshot.jpg") and server._jpeg is not None:
                     self._send_headers("image/jpeg", len(server._jpeg))
                     self.wfile.write(server._jpeg)
                 elif self.path.startswith("/stream.mjpg"):
@@ -62,9 +77,10 @@ class MJPEGServer:
                             sent, jpeg = server._sequence, server._jpeg
                         part = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n\r\n"
                         self.wfile.write(part.encode("ascii") + jpeg + b"\r\n")
-                except (BrokenPipeError, ConnectionResetError):
-                    return  # the viewer left
+                except (BrokenPipeError, ConnectionResetError, TimeoutError):
+                    return  # the viewer left, or stopped reading
 
+        Handler.timeout = timeout
         self._httpd = ThreadingHTTPServer((host, port), Handler)
         self._httpd.daemon_threads = True
         self.port = self._httpd.server_address[1]

@@ -1,6 +1,7 @@
 """The car studio: its state behind the page, and the page itself in a real headless Chromium."""
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -18,7 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 from envs.car.car_maps import builtin_map, load_map, save_png
 from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
-from sb3_selfreflect.studio.car_studio import CarStudio, StudioError
+from sb3_selfreflect.studio.car_studio import CarStudio, StudioError, offered_models
 from sb3_selfreflect.studio.server import CarStudioServer
 from tests.local_servers import headless_chromium
 
@@ -74,9 +75,9 @@ def cartpole_model(tmp_path: Path) -> Path:
 
 
 def test_a_saved_map_is_the_png_the_car_reads(tmp_path: Path) -> None:
-    studio = CarStudio("obstacles")
+    studio = CarStudio("obstacles", maps=tmp_path)
     try:
-        message = studio.save_map(str(tmp_path / "saved.png"))
+        message = studio.save_map("saved.png")
     finally:
         studio.stop()
     assert "saved" in message
@@ -89,20 +90,18 @@ def test_a_saved_map_is_the_png_the_car_reads(tmp_path: Path) -> None:
         assert np.mean(saved.raster(walls) != original.raster(walls)) < 0.02
 
 
-@pytest.mark.parametrize(
-    ("path", "problem"), [("saved.yaml", "end the name with .png"), ("missing/saved.png", "does not exist")]
-)
-def test_saving_refuses_what_the_car_cannot_read(tmp_path: Path, path: str, problem: str) -> None:
-    studio = CarStudio("open")
+@pytest.mark.parametrize(("name", "problem"), [("saved.yaml", r"ending in \.png"), ("missing/saved.png", "no folders")])
+def test_saving_refuses_what_the_car_cannot_read(tmp_path: Path, name: str, problem: str) -> None:
+    studio = CarStudio("open", maps=tmp_path)
     try:
         with pytest.raises(StudioError, match=problem):
-            studio.save_map(str(tmp_path / path))
+            studio.save_map(name)
     finally:
         studio.stop()
 
 
 def test_a_map_that_cannot_be_driven_is_refused_and_the_last_one_kept(tmp_path: Path) -> None:
-    studio = CarStudio("open")
+    studio = CarStudio("open", maps=tmp_path)
     try:
         closed = builtin_map("open")
         closed = type(closed)(closed.size, ((6.0, 0.0, 6.0, 6.0, 0.15),), (), closed.start, closed.target)
@@ -110,8 +109,8 @@ def test_a_map_that_cannot_be_driven_is_refused_and_the_last_one_kept(tmp_path: 
             studio.submit_map(save_png(closed, tmp_path / "closed.png").read_bytes())
         with pytest.raises(StudioError, match="not a PNG"):
             studio.submit_map(b"GIF89a")
-        with pytest.raises(StudioError, match=r"does not exist.*built-in"):
-            studio.load_map(str(tmp_path / "nowhere.yaml"))
+        with pytest.raises(StudioError, match="no such file in the maps folder"):
+            studio.load_map("nowhere.yaml")
         assert studio.car_map.walls == () and not load_map(studio.map_file).walls
     finally:
         studio.stop()
@@ -147,10 +146,12 @@ def test_models_the_studio_cannot_drive_are_named(tmp_path: Path, cartpole_model
     not_a_model.write_bytes(b"PK not a zip")
     with pytest.raises(ValueError, match="cannot be loaded as a2c"):
         load_car_model(not_a_model, "a2c")
-    studio = CarStudio("open")
+    studio = CarStudio("open", models=offered_models([cartpole_model]))
     try:
         with pytest.raises(StudioError, match=r"Discrete\(2\).*another world"):
             studio.load_model(str(cartpole_model), "a2c")
+        with pytest.raises(StudioError, match=r"no model 'other\.zip' is offered"):
+            studio.load_model("other.zip", "a2c")
         assert studio.model is None
     finally:
         studio.stop()
@@ -234,7 +235,7 @@ def test_the_car_drives_greedily_restarts_on_an_edit_and_keeps_its_normalisation
 def test_training_in_the_studio_learns_on_the_drawn_map_and_saves_in_rl_zoos_layout(
     tmp_path: Path, zoo_model: Path
 ) -> None:
-    studio = CarStudio("u_trap", save_model=tmp_path / "logs").start()
+    studio = CarStudio("u_trap", save_model=tmp_path / "logs", models=offered_models([zoo_model])).start()
     try:
         studio.load_model(str(zoo_model))
         before = [p.detach().clone() for p in studio.model.model.policy.parameters()]  # type: ignore[union-attr]
@@ -289,6 +290,23 @@ def page(browser: Any) -> Iterator[Callable[..., CarStudioServer]]:
         server.stop()
 
 
+def choose(browser: Any, select: str, value: str) -> None:
+    """Choose ``value`` in the page's ``select`` once the page has listed it."""
+    from selenium.webdriver.support.select import Select
+
+    element = browser.find_element("id", select)
+    until(lambda: value in [o.get_attribute("value") for o in Select(element).options], what=f"{value!r} offered")
+    Select(element).select_by_value(value)
+
+
+def get_json(server: CarStudioServer, path: str) -> Any:
+    """A GET of the studio's API, with its token, as the page sends it."""
+    request = urllib.request.Request(
+        f"http://127.0.0.1:{server.port}{path}", headers={"X-Studio-Token": server.access.token}
+    )
+    return json.loads(urllib.request.urlopen(request, timeout=5).read())
+
+
 def message(browser: Any, contains: str) -> str:
     """Wait for the page's message to contain ``contains``; return it."""
 
@@ -333,12 +351,12 @@ def pixel(browser: Any, x: float, y: float) -> list[int]:
 
 @pytest.mark.slow
 def test_a_wall_drawn_across_the_straight_line_is_in_the_saved_map(page: Any, browser: Any, tmp_path: Path) -> None:
-    page("open")
+    page("open", maps=tmp_path)
     stroke(browser, "wall", [(4.0, 5.0), (4.0, 3.0), (4.0, 1.0)])
     message(browser, "map accepted")
-    field = browser.find_element("id", "save-path")
+    field = browser.find_element("id", "save-name")
     field.clear()
-    field.send_keys(str(tmp_path / "drawn.png"))
+    field.send_keys("drawn.png")
     browser.find_element("id", "save").click()
     message(browser, "saved")
     drawn = SonarCarEnv(map=str(tmp_path / "drawn.png")).car_map
@@ -354,8 +372,7 @@ def test_a_wall_drawn_across_the_straight_line_is_in_the_saved_map(page: Any, br
 def test_a_map_is_loaded_by_name_or_from_a_picture(page: Any, browser: Any, tmp_path: Path) -> None:
     server = page("open")
     assert pixel(browser, 4.5, 3.0) == [255, 255, 255]
-    field = browser.find_element("id", "load-path")
-    field.send_keys("u_trap")
+    choose(browser, "load-name", "u_trap")
     browser.find_element("id", "load").click()
     message(browser, "loaded u_trap")
     until(lambda: pixel(browser, 4.5, 3.0) == [0, 0, 0], what="the U's bottom drawn on the canvas")
@@ -407,7 +424,7 @@ def test_the_live_view_moves_while_a_model_drives_and_stands_still_without(
 def test_bad_input_is_named_on_the_page_and_the_server_goes_on(
     page: Any, browser: Any, tmp_path: Path, cartpole_model: Path
 ) -> None:
-    server = page("open")
+    server = page("open", models=offered_models([cartpole_model]))
     stroke(browser, "wall", [(0.8, 3.0), (1.2, 3.0)], brush=8)
     message(browser, "the start (1.01, 3.01) m is inside a wall")
     stroke(browser, "erase", [(0.6, 3.0), (1.4, 3.0)], brush=12)
@@ -416,14 +433,14 @@ def test_bad_input_is_named_on_the_page_and_the_server_goes_on(
     message(browser, "the target cannot be reached")
     stroke(browser, "erase", [(6.0, 5.99), (6.0, 0.01)], brush=8)
     message(browser, "map accepted")
-    browser.find_element("id", "model-path").send_keys(str(cartpole_model))
+    choose(browser, "model-name-choice", str(cartpole_model))
     browser.find_element("id", "model-algo").send_keys("a2c")
     browser.find_element("id", "load-model").click()
     text = message(browser, "trained for another world")
     assert "Discrete(2)" in text and browser.find_element("id", "message").get_attribute("class") == "error"
     browser.find_element("id", "train").click()
     message(browser, "no model to train")
-    state = json.loads(urllib.request.urlopen(server.url + "api/state", timeout=5).read())
+    state = get_json(server, "/api/state")
     assert state["model"] is None and state["map"]["target"][0] == pytest.approx(7.01)
     stroke(browser, "target", [(5.0, 4.0)])
     message(browser, "map accepted")
@@ -446,13 +463,21 @@ def test_the_command_serves_the_page_on_this_machine_only_and_stops_on_ctrl_c(tm
             line = studio.stdout.readline()  # type: ignore[union-attr]
             assert line, f"the command ended: {''.join(lines)}"
             lines.append(line)
-        assert f"car studio on http://127.0.0.1:{port}/" in lines[-1]
+        printed = re.search(rf"car studio on (http://127\.0\.0\.1:{port}/\?token=([\w-]+)) ", lines[-1])
+        assert printed is not None, lines[-1]
         assert any("--model: model" in line and "no such file" in line for line in lines)
-        state = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/api/state", timeout=5).read())
-        assert (
-            state["save_path"] == str(new_map) and "no such file" in state["notice"] and state["notice_kind"] == "error"
+        token = {"X-Studio-Token": printed.group(2)}
+        state = json.loads(
+            urllib.request.urlopen(
+                urllib.request.Request(f"http://127.0.0.1:{port}/api/state", headers=token), timeout=5
+            ).read()
         )
-        assert b"Car studio" in urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5).read()
+        files = json.loads(
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/files?token={printed.group(2)}", timeout=5).read()
+        )
+        assert "no such file" in state["notice"] and state["notice_kind"] == "error"
+        assert files["save_name"] == "new.png" and files["models"] == [str(tmp_path / "missing.zip")]
+        assert b"Car studio" in urllib.request.urlopen(printed.group(1), timeout=5).read()
         studio.send_signal(signal.SIGINT)
         assert studio.wait(timeout=30) == 0
     finally:

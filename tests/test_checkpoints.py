@@ -15,8 +15,7 @@ def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatc
     model.learn(200)
 
     def crash(target, *args, **kwargs) -> None:
-        with open(target, "wb") as file:
-            file.write(b"half a zip")
+        target.write(b"half a zip")  # SB3 saves into the file object it is given
         raise KeyboardInterrupt
 
     monkeypatch.setattr(model, "save", crash)
@@ -24,6 +23,7 @@ def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatc
         save_atomically(model, path)
     assert path.read_bytes() == before
     assert SelfReflectAC.load(path).num_timesteps == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.zip"]  # the half-written file is gone
 
 
 def test_callback_saves_after_every_episode(tmp_path) -> None:

@@ -327,7 +327,7 @@ def test_yaml_and_json_map_files(tmp_path) -> None:
         ("size: [6, 4]\nstart: [1, 1, 0]\n", "missing 'target'"),
         ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [9, 1]\n", r"target \(9.0, 1.0\) is outside"),
         ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [5, 1]\nwalls: [[1, 2, 3]]\n", "wall 0 has 3 numbers"),
-        ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [5, 1]\nlava: []\n", r"unknown key\(s\) \['lava'\]"),
+        ("size: [6, 4]\nstart: [1, 1, 0]\ntarget: [5, 1]\nlava: []\n", r"1 unknown key\(s\); expected only size"),
         ("size: [6, 4]\nstart: [1, one, 0]\ntarget: [5, 1]\n", "malformed numbers"),
         ("size: [6, 4\n", "not valid YAML"),
         ("- 1\n- 2\n", "expected a mapping"),

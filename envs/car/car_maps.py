@@ -4,7 +4,7 @@ maps, seeded random maps, and user maps drawn as YAML/JSON or as a PNG picture.
 """
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -261,95 +261,178 @@ def _cell(point: tuple[float, ...], car_map: CarMap) -> tuple[int, int]:
     return min(int(point[1] / GRID), rows - 1), min(int(point[0] / GRID), columns - 1)
 
 
+# Limits a map file is checked against before the work that could exhaust the machine: its bytes
+# before reading, a PNG's declared pixels before decoding, and its walls and sand before any world
+# is built on them (each wall is a PyBullet body; a picture of one-pixel stripes has tens of thousands).
+MAX_MAP_BYTES = 4 * 1024 * 1024
+MAX_PNG_PIXELS = 2000 * 2000
+MAX_MAP_PARTS = 4000
+MAP_SUFFIXES: tuple[str, ...] = (".png", ".yaml", ".yml", ".json")
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
 def load_map(
     path: str | Path, sand_colour: tuple[int, int, int] = (230, 200, 60), pixels_per_metre: float = 50.0
 ) -> CarMap:
     """
-    A user map from a file.
-
-    - ``.yaml``/``.yml``/``.json``: ``size: [w, h]``, ``walls: [[x1, y1, x2, y2], ...]`` (or with a
-      5th number, the thickness), ``sand: [[[x, y], ...], ...]``, ``start: [x, y, heading_degrees]``,
-      ``target: [x, y]``, in metres.
-    - ``.png``: dark pixels (all channels < 80) are walls, pixels within 40 of ``sand_colour`` are
-      sand, the green (0, 255, 0) pixel is the start (facing east), the red (255, 0, 0) one the
-      target; ``pixels_per_metre`` sets the scale (bottom row is y = 0).
+    A user map from a file (see :func:`parse_map` for the formats).
 
     :raises ValueError: naming the file and what is wrong with it
     """
     path = Path(path)
+    if path.suffix.lower() not in MAP_SUFFIXES:
+        raise ValueError(f"map file {path}: unknown type {path.suffix!r}; use .yaml, .yml, .json or .png")
     if not path.exists():
         raise ValueError(f"map file {path}: does not exist")
-    if path.suffix.lower() == ".png":
-        return _load_png(path, sand_colour, pixels_per_metre)
-    if path.suffix.lower() not in (".yaml", ".yml", ".json"):
-        raise ValueError(f"map file {path}: unknown type {path.suffix!r}; use .yaml, .yml, .json or .png")
-    try:
-        text = path.read_text()
-        data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (yaml.YAMLError, json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"map file {path}: not valid {path.suffix[1:].upper()}: {error}") from error
-    return _from_dict(data, path)
+    if not path.is_file():
+        raise ValueError(f"map file {path}: not a regular file")
+    if path.stat().st_size > MAX_MAP_BYTES:
+        raise ValueError(f"map file {path}: larger than {MAX_MAP_BYTES} bytes")
+    car_map = parse_map(path.read_bytes(), path.suffix, f"map file {path}", sand_colour, pixels_per_metre)
+    return replace(car_map, name=str(path))
 
 
-def _from_dict(data: Any, path: Path) -> CarMap:
+def parse_map(
+    data: bytes,
+    suffix: str,
+    name: str = "the map",
+    sand_colour: tuple[int, int, int] = (230, 200, 60),
+    pixels_per_metre: float = 50.0,
+) -> CarMap:
+    """
+    A user map from the bytes of a file of type ``suffix``:
+
+    - ``.yaml``/``.yml``/``.json``: ``size: [w, h]``, ``walls: [[x1, y1, x2, y2], ...]`` (or with a
+      5th number, the thickness), ``sand: [[[x, y], ...], ...]``, ``start: [x, y, heading_degrees]``,
+      ``target: [x, y]``, in metres, every number finite.
+    - ``.png``: dark pixels (all channels < 80) are walls, pixels within 40 of ``sand_colour`` are
+      sand, the green (0, 255, 0) pixel is the start (facing east), the red (255, 0, 0) one the
+      target; ``pixels_per_metre`` sets the scale (bottom row is y = 0). At most
+      :data:`MAX_PNG_PIXELS` pixels, read from the header before decoding.
+
+    Either holds at most :data:`MAX_MAP_PARTS` walls and sand polygons (a picture's walls and sand are
+    its horizontal runs of wall and sand pixels). Errors name the problem and where, never the
+    file's content.
+
+    :param name: how errors name the map
+    :raises ValueError: ``name``, then what is wrong
+    """
+    if len(data) > MAX_MAP_BYTES:
+        raise ValueError(f"{name}: larger than {MAX_MAP_BYTES} bytes")
+    kind = suffix.lower()
+    if kind == ".png":
+        car_map = _parse_png(data, name, sand_colour, pixels_per_metre)
+    elif kind in MAP_SUFFIXES:
+        try:
+            text = data.decode("utf-8")
+            parsed = json.loads(text) if kind == ".json" else yaml.safe_load(text)
+        except UnicodeDecodeError as error:
+            raise ValueError(f"{name}: not valid {kind[1:].upper()}: not UTF-8 text") from error
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{name}: not valid JSON (line {error.lineno}, column {error.colno})") from error
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            raise ValueError(f"{name}: not valid YAML{where}") from error
+        car_map = _from_dict(parsed, name)
+    else:
+        raise ValueError(f"{name}: unknown type {suffix!r}; use .yaml, .yml, .json or .png")
+    parts = len(car_map.walls) + len(car_map.sand)
+    if parts > MAX_MAP_PARTS:
+        raise ValueError(f"{name}: {parts} walls and sand patches; at most {MAX_MAP_PARTS}")
+    return car_map
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    """
+    :return: (width, height) a PNG declares in its header, without decoding it
+    :raises ValueError: when ``data`` does not begin as a PNG
+    """
+    if len(data) < 24 or not data.startswith(_PNG_SIGNATURE) or data[12:16] != b"IHDR":
+        raise ValueError("not a PNG picture")
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def _from_dict(data: Any, name: str) -> CarMap:
     def fail(problem: str) -> ValueError:
-        return ValueError(f"map file {path}: {problem}")
+        return ValueError(f"{name}: {problem}")
 
+    keys = ("size", "walls", "sand", "start", "target")
     if not isinstance(data, dict):
         raise fail("expected a mapping with size, walls, sand, start, target")
-    unknown = set(data) - {"size", "walls", "sand", "start", "target"}
+    unknown = [key for key in data if key not in keys]
     if unknown:
-        raise fail(f"unknown key(s) {sorted(unknown)}; expected size, walls, sand, start, target")
+        raise fail(f"{len(unknown)} unknown key(s); expected only size, walls, sand, start, target")
     for key in ("size", "start", "target"):
         if key not in data:
             raise fail(f"missing {key!r}")
-    try:
-        width, height = (float(v) for v in data["size"])
-        walls = []
-        for i, wall in enumerate(data.get("walls") or []):
-            if len(wall) not in (4, 5):
-                raise fail(f"wall {i} has {len(wall)} numbers; expected x1, y1, x2, y2[, thickness]")
-            x1, y1, x2, y2 = (float(v) for v in wall[:4])
-            walls.append((x1, y1, x2, y2, float(wall[4]) if len(wall) == 5 else 0.15))
-        sand = []
-        for i, polygon in enumerate(data.get("sand") or []):
-            points = tuple((float(p[0]), float(p[1])) for p in polygon)
-            if len(points) < 3:
-                raise fail(f"sand polygon {i} has {len(points)} points; at least 3 are needed")
-            sand.append(points)
-        sx, sy, heading = (float(v) for v in data["start"])
-        tx, ty = (float(v) for v in data["target"])
-    except (TypeError, ValueError, IndexError) as error:
-        if isinstance(error, ValueError) and str(error).startswith(f"map file {path}"):
-            raise
-        raise fail(f"malformed numbers ({error})") from error
+
+    def numbers(value: Any, where: str, count: tuple[int, ...]) -> list[float]:
+        try:
+            found = [float(v) for v in value]
+        except (TypeError, ValueError) as error:
+            raise fail(f"malformed numbers in {where}") from error
+        if len(found) not in count:
+            raise fail(f"{where} has {len(found)} numbers; expected {' or '.join(str(c) for c in count)}")
+        if not all(np.isfinite(found)):
+            raise fail(f"{where} holds a number that is not finite")
+        return found
+
+    if not isinstance(data.get("walls") or [], list) or not isinstance(data.get("sand") or [], list):
+        raise fail("walls and sand must be lists")
+    if len(data.get("walls") or []) + len(data.get("sand") or []) > MAX_MAP_PARTS:
+        raise fail(f"more than {MAX_MAP_PARTS} walls and sand patches")
+    width, height = numbers(data["size"], "size", (2,))
+    walls = []
+    for i, wall in enumerate(data.get("walls") or []):
+        x1, y1, x2, y2, *thickness = numbers(wall, f"wall {i}", (4, 5))
+        walls.append((x1, y1, x2, y2, thickness[0] if thickness else 0.15))
+    sand = []
+    for i, polygon in enumerate(data.get("sand") or []):
+        if not isinstance(polygon, list):
+            raise fail(f"sand polygon {i} is not a list of points")
+        points = tuple(tuple(numbers(p, f"sand polygon {i}", (2,))) for p in polygon)
+        if len(points) < 3:
+            raise fail(f"sand polygon {i} has {len(points)} points; at least 3 are needed")
+        sand.append(points)
+    sx, sy, heading = numbers(data["start"], "start", (3,))
+    tx, ty = numbers(data["target"], "target", (2,))
     if width <= 0 or height <= 0:
         raise fail(f"size must be positive, got {width} x {height}")
-    for name, (x, y) in (("start", (sx, sy)), ("target", (tx, ty))):
+    for what, (x, y) in (("start", (sx, sy)), ("target", (tx, ty))):
         if not (0 < x < width and 0 < y < height):
-            raise fail(f"{name} ({x}, {y}) is outside the {width} x {height} map")
-    return CarMap((width, height), tuple(walls), tuple(sand), (sx, sy, np.deg2rad(heading)), (tx, ty), str(path))
+            raise fail(f"{what} ({x}, {y}) is outside the {width} x {height} map")
+    return CarMap((width, height), tuple(walls), tuple(sand), (sx, sy, np.deg2rad(heading)), (tx, ty), name)  # type: ignore[arg-type]
 
 
-def _load_png(path: Path, sand_colour: tuple[int, int, int], pixels_per_metre: float) -> CarMap:
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+def _parse_png(data: bytes, name: str, sand_colour: tuple[int, int, int], pixels_per_metre: float) -> CarMap:
+    try:
+        width, height = png_size(data)
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from error
+    if width * height > MAX_PNG_PIXELS or min(width, height) < 1:
+        raise ValueError(f"{name}: the picture declares {width} x {height} pixels; at most {MAX_PNG_PIXELS} in all")
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"map file {path}: not a readable PNG image")
+        raise ValueError(f"{name}: not a readable PNG image")
     rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)[::-1].astype(int)  # row 0 = y 0
     rows, columns = rgb.shape[:2]
     scale = 1.0 / pixels_per_metre
     dark = np.asarray((rgb < 80).all(axis=2))
     sandy = np.asarray((np.abs(rgb - np.array(sand_colour)) <= 40).all(axis=2))
     marks = {}
-    for name, colour in (("start", (0, 255, 0)), ("target", (255, 0, 0))):
+    for what, colour in (("start", (0, 255, 0)), ("target", (255, 0, 0))):
         where = np.argwhere((np.abs(rgb - np.array(colour)) <= 30).all(axis=2))
         if len(where) == 0:
-            raise ValueError(f"map file {path}: no {name} pixel (colour {colour}) found")
+            raise ValueError(f"{name}: no {what} pixel (colour {colour}) found")
         r, c = where.mean(axis=0)
-        marks[name] = ((c + 0.5) * scale, (r + 0.5) * scale)
-    walls = [
-        (c0 * scale, (r + 0.5) * scale, (c1 + 1) * scale, (r + 0.5) * scale, scale) for r, c0, c1 in _row_runs(dark)
-    ]
+        marks[what] = ((c + 0.5) * scale, (r + 0.5) * scale)
+    wall_runs, sand_runs = _row_runs(dark), _row_runs(sandy)
+    if len(wall_runs) + len(sand_runs) > MAX_MAP_PARTS:
+        raise ValueError(
+            f"{name}: {len(wall_runs) + len(sand_runs)} runs of wall and sand pixels; at most {MAX_MAP_PARTS}"
+        )
+    walls = [(c0 * scale, (r + 0.5) * scale, (c1 + 1) * scale, (r + 0.5) * scale, scale) for r, c0, c1 in wall_runs]
     sand = [
         (
             (c0 * scale, r * scale),
@@ -357,10 +440,10 @@ def _load_png(path: Path, sand_colour: tuple[int, int, int], pixels_per_metre: f
             ((c1 + 1) * scale, (r + 1) * scale),
             (c0 * scale, (r + 1) * scale),
         )
-        for r, c0, c1 in _row_runs(sandy)
+        for r, c0, c1 in sand_runs
     ]
     start = (*marks["start"], 0.0)
-    return CarMap((columns * scale, rows * scale), tuple(walls), tuple(sand), start, marks["target"], str(path))
+    return CarMap((columns * scale, rows * scale), tuple(walls), tuple(sand), start, marks["target"], name)
 
 
 def _row_runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
@@ -373,16 +456,13 @@ def _row_runs(mask: np.ndarray) -> list[tuple[int, int, int]]:
     return runs
 
 
-def save_png(
-    car_map: CarMap,
-    path: str | Path,
-    sand_colour: tuple[int, int, int] = (230, 200, 60),
-    pixels_per_metre: float = 50.0,
-) -> Path:
+def encode_png(
+    car_map: CarMap, sand_colour: tuple[int, int, int] = (230, 200, 60), pixels_per_metre: float = 50.0
+) -> bytes:
     """
-    Draw a map as the PNG :func:`load_map` reads (walls dark, sand coloured, start green, target red).
+    Draw a map as the PNG :func:`parse_map` reads (walls dark, sand coloured, start green, target red).
 
-    :return: the path written
+    :return: the PNG file's bytes
     """
     columns, rows = (round(s * pixels_per_metre) for s in car_map.size)
     image = np.full((rows, columns, 3), 255, np.uint8)
@@ -396,6 +476,23 @@ def save_png(
     for point, colour in ((car_map.start[:2], (0, 255, 0)), (car_map.target, (255, 0, 0))):
         c, r = (int(v * pixels_per_metre) for v in point)
         image[r, c] = colour
+    ok, png = cv2.imencode(".png", cv2.cvtColor(image[::-1], cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return png.tobytes()
+
+
+def save_png(
+    car_map: CarMap,
+    path: str | Path,
+    sand_colour: tuple[int, int, int] = (230, 200, 60),
+    pixels_per_metre: float = 50.0,
+) -> Path:
+    """
+    Write :func:`encode_png`'s picture of a map to ``path``.
+
+    :return: the path written
+    """
     path = Path(path)
-    cv2.imwrite(str(path), cv2.cvtColor(image[::-1], cv2.COLOR_RGB2BGR))
+    path.write_bytes(encode_png(car_map, sand_colour, pixels_per_metre))
     return path

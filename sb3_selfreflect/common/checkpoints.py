@@ -1,28 +1,36 @@
 """Files and model checkpoints that a crash cannot leave half-written."""
 
+import io
 import os
+import stat
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 
-def write_atomically(path: str | Path, text: str | bytes) -> Path:
+def _write_atomically(path: str | Path, write: Callable[[io.BufferedWriter], object]) -> Path:
     """
-    Write ``text`` (or bytes) to a temporary file beside ``path``, then rename it over ``path``: a reader sees
-    the old file or the whole new one, never a part.
-
-    :return: the path written
+    ``write`` into a new file beside ``path`` (created exclusively, under a name no one can predict),
+    flush it to disk and rename it over ``path``: a reader sees the old file or the whole new one, a
+    link planted beside the target is never followed, and a link at ``path`` is replaced, not written
+    through. The file keeps the permissions of the one it replaces (a new one gets the umask's).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(handle, "wb" if isinstance(text, bytes) else "w") as file:
-            file.write(text)
+        with os.fdopen(handle, "wb") as file:
+            write(file)
             file.flush()
             os.fsync(file.fileno())
+        try:
+            mode = stat.S_IMODE(os.lstat(path).st_mode) if path.is_file() and not path.is_symlink() else None
+        except FileNotFoundError:
+            mode = None
+        os.chmod(temporary, mode if mode is not None else 0o666 & ~_umask())
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
@@ -30,22 +38,31 @@ def write_atomically(path: str | Path, text: str | bytes) -> Path:
     return path
 
 
-def save_atomically(model: BaseAlgorithm, path: str | Path) -> Path:
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_atomically(path: str | Path, text: str | bytes) -> Path:
     """
-    Save to a temporary file beside ``path``, then rename it over ``path``: the file on disk is
-    always a complete model, the old or the new one.
+    Write ``text`` (or bytes) so that a crash leaves the old file or the whole new one
+    (:func:`_write_atomically`).
 
     :return: the path written
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    model.save(temporary)
-    saved = temporary if temporary.exists() else temporary.with_suffix(temporary.suffix + ".zip")
-    with open(saved, "rb") as file:
-        os.fsync(file.fileno())
-    os.replace(saved, path)
-    return path
+    data = text if isinstance(text, bytes) else text.encode()
+    return _write_atomically(path, lambda file: file.write(data))
+
+
+def save_atomically(model: BaseAlgorithm, path: str | Path) -> Path:
+    """
+    Save ``model`` so that the file on disk is always a complete model, the old or the new one
+    (:func:`_write_atomically`).
+
+    :return: the path written
+    """
+    return _write_atomically(path, model.save)
 
 
 class AtomicCheckpointCallback(BaseCallback):

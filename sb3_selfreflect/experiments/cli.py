@@ -28,7 +28,7 @@ USAGE = (
     "       sb3-selfreflect paper [--seed 0] [--out runs/paper] [--world KEY=VALUE ...]   (docs/PROTOCOL.md)\n"
     "       sb3-selfreflect robot {goal-views,explore,fit-features,train} [flags...]   (docs/ROBOT.md)\n"
     "       sb3-selfreflect twin [--nxt-port 2727] [--camera-port 8000] [--time-scale 1]\n"
-    "       sb3-selfreflect car-studio [--map FILE] [--model PATH] [--port 8050]   (docs/WORLDS.md)\n"
+    "       sb3-selfreflect car-studio [--map FILE] [--maps DIR] [--model PATH] [--models DIR]   (docs/WORLDS.md)\n"
     "       sb3-selfreflect <command> --help   for the flags (they are rl-zoo3's)\n"
     "       set SB3_SELFREFLECT_DEBUG=1 to see tracebacks"
 )

@@ -2,11 +2,18 @@
 A trained car found as rl-zoo3's ``enjoy`` finds it: the algorithm from the log folder, the saved
 ``config.yml`` (frame stack, normalisation, ``env_kwargs``), ``args.yml`` and ``vecnormalize.pkl``;
 and the vectorised ``SonarCar-v0`` world it drives in, on any map.
+
+A model folder is code: SB3's zip and ``vecnormalize.pkl`` are pickles, and ``config.yml`` names
+wrapper classes to import. Load only folders of your own. The YAML files are read with a safe
+loader that knows the one Python type rl-zoo3 writes there (``OrderedDict``), so they at least run
+nothing.
 """
 
+import ast
 import copy
+import io
 import os
-import shutil
+import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,7 +23,7 @@ import yaml
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
-from sb3_selfreflect.common.checkpoints import save_atomically
+from sb3_selfreflect.common.checkpoints import save_atomically, write_atomically
 
 CAR_ENTRY_POINT = "envs.car.sonar_car:SonarCarEnv"
 
@@ -94,10 +101,12 @@ class CarModel:
             for name in ("config.yml", "args.yml"):
                 source = Path(self.stats_path) / name
                 if source.is_file() and source.resolve() != (stats / name).resolve():
-                    shutil.copyfile(source, stats / name)
+                    write_atomically(stats / name, source.read_bytes())
         normalization = find_vec_normalize(venv)
         if normalization is not None:
-            normalization.save(str(stats / "vecnormalize.pkl"))
+            pickled = io.BytesIO()
+            pickle.dump(normalization, pickled)  # what VecNormalize.save writes, but through no planted link
+            write_atomically(stats / "vecnormalize.pkl", pickled.getvalue())
         return save_atomically(self.model, run / f"{self.env_id}.zip")
 
 
@@ -119,7 +128,7 @@ def load_car_model(path: str | Path, algo: str | None = None) -> CarModel:
     :raises ValueError: naming the file and what is wrong (no file, unknown algorithm, not a car's world,
         not loadable)
     """
-    from rl_zoo3.utils import ALGOS, get_saved_hyperparams
+    from rl_zoo3.utils import ALGOS
 
     from sb3_selfreflect.experiments.zoo import register
 
@@ -141,14 +150,76 @@ def load_car_model(path: str | Path, algo: str | None = None) -> CarModel:
         raise ValueError(f"model {path}: unknown algorithm {algo!r}; expected one of {sorted(ALGOS)}")
     if env_id not in gym.registry or gym.spec(env_id).entry_point != CAR_ENTRY_POINT:
         raise ValueError(f"model {path}: trained on {env_id}, not a world of the SonarCar-v0 family")
-    hyperparams, stats_path = get_saved_hyperparams(str(folder / env_id), norm_reward=True, test_mode=False)
+    hyperparams, stats_path = saved_hyperparams(folder / env_id)
     env_kwargs = dict(hyperparams.pop("env_kwargs", None) or {})
     args_file = folder / env_id / "args.yml"
     if args_file.is_file():
-        saved = yaml.load(args_file.read_text(), Loader=yaml.UnsafeLoader)  # rl-zoo3 writes Python objects there
-        env_kwargs = dict(saved.get("env_kwargs") or env_kwargs)
+        env_kwargs = dict(read_saved_yaml(args_file).get("env_kwargs") or env_kwargs)
     try:
         model = ALGOS[algo].load(os.fspath(path), device="cpu")
     except Exception as error:  # a zip of another algorithm or not a model at all: any library's error
         raise ValueError(f"model {path}: cannot be loaded as {algo}: {error}".splitlines()[0]) from error
     return CarModel(model, algo, env_id, path, hyperparams, stats_path, env_kwargs)
+
+
+class _SavedYamlLoader(yaml.SafeLoader):
+    """YAML's safe loader, and the ``OrderedDict`` rl-zoo3 dumps its configuration as (read as a dict)."""
+
+
+def _ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[Any, Any]:
+    if not isinstance(node, yaml.SequenceNode):
+        raise yaml.constructor.ConstructorError(None, None, "an OrderedDict written in another form", node.start_mark)
+    (pairs,) = loader.construct_sequence(node, deep=True) or [[]]
+    return dict(pairs)
+
+
+_SavedYamlLoader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", _ordered_dict)
+
+
+def read_saved_yaml(path: Path) -> dict[str, Any]:
+    """
+    rl-zoo3's ``config.yml`` or ``args.yml``, read without constructing any other Python object.
+
+    :raises ValueError: naming the file, for YAML that is not a mapping or holds other Python objects
+    """
+    try:
+        data = yaml.load(path.read_text(), Loader=_SavedYamlLoader)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ValueError(f"{path}: not rl-zoo3's saved configuration{where}; only plain YAML is read") from error
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: not rl-zoo3's saved configuration (not a mapping)")
+    return data
+
+
+def saved_hyperparams(stats_path: Path) -> tuple[dict[str, Any], str | None]:
+    """
+    rl-zoo3's ``get_saved_hyperparams(stats_path, norm_reward=True)``, reading ``config.yml`` with
+    :func:`read_saved_yaml` and a ``normalize`` string as a Python literal (rl-zoo3 evaluates it).
+
+    :return: the hyperparameters (with ``normalize_kwargs`` when normalised) and the folder, or
+        ``({}, None)`` when there is no such folder
+    :raises ValueError: naming the file and what cannot be read
+    """
+    if not stats_path.is_dir():
+        return {}, None
+    config = stats_path / "config.yml"
+    if config.is_file():
+        hyperparams = read_saved_yaml(config)
+        hyperparams["normalize"] = hyperparams.get("normalize", False)
+    else:
+        hyperparams = {"normalize": (stats_path / "obs_rms.pkl").is_file()}
+    normalize = hyperparams["normalize"]
+    if isinstance(normalize, str):
+        try:
+            normalize = ast.literal_eval(normalize)
+        except (ValueError, SyntaxError) as error:
+            raise ValueError(f"{config}: normalize is not a literal dict of VecNormalize's keywords") from error
+        if not isinstance(normalize, dict):
+            raise ValueError(f"{config}: normalize is not a literal dict of VecNormalize's keywords")
+    if isinstance(normalize, dict):
+        hyperparams["normalize_kwargs"] = normalize
+    elif normalize:
+        hyperparams["normalize_kwargs"] = {"norm_obs": normalize, "norm_reward": True}
+    return hyperparams, str(stats_path)

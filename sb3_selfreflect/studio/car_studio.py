@@ -2,13 +2,20 @@
 The car studio's state: the map a user draws, a trained car driving on it, and more training on
 it. One worker thread owns the world and the model (PyBullet and torch are driven from it only);
 the page's requests check their input, hand the worker commands and read a snapshot of its state.
+
+The page names no path on disk: maps load and save by name inside one folder, models are chosen
+from those the command line offered.
 """
 
 import inspect
+import math
+import os
 import queue
+import re
+import stat
 import tempfile
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
@@ -17,7 +24,16 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from envs.car.car_maps import BUILTIN_MAPS, CarMap, builtin_map, load_map, save_png
+from envs.car.car_maps import (
+    BUILTIN_MAPS,
+    MAP_SUFFIXES,
+    MAX_MAP_BYTES,
+    CarMap,
+    builtin_map,
+    encode_png,
+    load_map,
+    parse_map,
+)
 from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
@@ -25,6 +41,8 @@ from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load
 # SonarCarEnv's own default, read from its signature (a model's env_kwargs may set another).
 CAR_RADIUS: float = inspect.signature(SonarCarEnv).parameters["car_radius"].default
 MAX_TRAIN_STEPS = 200_000
+# A map's name in the maps folder: one plain file name, no folder, no hidden file.
+MAP_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\- ]{0,99}")
 
 
 class StudioError(ValueError):
@@ -36,8 +54,10 @@ class CarStudio:
     :param map_source: the first map: a built-in name or a file ``SonarCar-v0(map=...)`` reads
     :param model: a trained car to drive on the map (None: the map only)
     :param publish: called with each new top-down frame (the MJPEG stream's ``publish``)
-    :param step_seconds: pause between the car's steps, so that a person can follow it
+    :param step_seconds: pause between the car's steps, so that a person can follow it (>= 0)
     :param save_model: folder where the model is written, in rl-zoo3's layout, after each training
+    :param maps: the folder the page loads maps from and saves them to, by name
+    :param models: the model files the page may choose from, by name (:func:`offered_models`)
     """
 
     def __init__(
@@ -47,9 +67,16 @@ class CarStudio:
         publish: Callable[[np.ndarray], None] = lambda frame: None,
         step_seconds: float = 0.05,
         save_model: Path | None = None,
+        maps: Path = Path("."),
+        models: dict[str, Path] | None = None,
     ) -> None:
-        self.publish, self.step_seconds, self.save_model = publish, step_seconds, save_model
-        self._workdir = tempfile.TemporaryDirectory(prefix="car-studio-")
+        if not (isinstance(step_seconds, int | float) and math.isfinite(step_seconds) and step_seconds >= 0):
+            raise ValueError(f"step_seconds={step_seconds!r} must be a finite number of seconds >= 0")
+        if not Path(maps).is_dir():
+            raise ValueError(f"maps={str(maps)!r} is not a folder")
+        self.publish, self.step_seconds, self.save_model = publish, float(step_seconds), save_model
+        self.maps, self.models = Path(maps), dict(models or {})
+        self._workdir = tempfile.TemporaryDirectory(prefix="car-studio-")  # the worlds' map files
         self._maps = 0
         self._lock = threading.Lock()
         self._commands: queue.Queue[tuple[str, Any, Future]] = queue.Queue()
@@ -87,40 +114,96 @@ class CarStudio:
         self._call("map", (png, car_map))
         return f"map accepted: {len(car_map.walls)} wall rows, {len(car_map.sand)} sand rows"
 
-    def load_map(self, source: str) -> str:
+    def load_map(self, name: str) -> str:
         """
-        :param source: a built-in map's name or a map file (``.png``, ``.yaml``, ``.json``)
+        :param name: a built-in map's name, or the name of a map file (``.png``, ``.yaml``, ``.json``)
+            in the maps folder
         :return: what was loaded
-        :raises StudioError: when it cannot be read or driven
+        :raises StudioError: when it is not there or cannot be read or driven
         """
-        return self.submit_map(self._png_of(source)).replace("map accepted", f"loaded {source}")
+        if name in BUILTIN_MAPS:
+            png = encode_png(builtin_map(name))
+        else:
+            suffix = self._map_name(name, MAP_SUFFIXES)
+            data = self._read_map_file(name)
+            try:
+                car_map = parse_map(data, suffix, f"map {name}")
+            except ValueError as error:
+                raise StudioError(str(error)) from error
+            png = data if suffix == ".png" else encode_png(car_map)
+        return self.submit_map(png).replace("map accepted", f"loaded {name}")
 
-    def save_map(self, path: str) -> str:
+    def save_map(self, name: str) -> str:
         """
-        Write the current map as the PNG ``SonarCar-v0(map=path)`` reads.
+        Write the current map, as the PNG ``SonarCar-v0(map=...)`` reads, to ``name`` in the maps folder.
 
-        :raises StudioError: for a path that is not a ``.png`` or a folder that does not exist
+        :raises StudioError: for a name that is not a plain ``.png`` file name, or one that is a link or
+            not a regular file
         """
-        target = Path(path).expanduser()
-        if target.suffix.lower() != ".png":
-            raise StudioError(f"save to {path!r}: the car's map files are .png pictures; end the name with .png")
-        if not target.parent.is_dir():
-            raise StudioError(f"save to {path!r}: the folder {target.parent} does not exist")
-        write_atomically(target, self.map_png)  # a crash leaves the old map whole
-        return f"saved {target} (SonarCar-v0(map='{target}') reads it)"
-
-    def load_model(self, path: str, algo: str | None = None) -> str:
-        """
-        :param path: a trained car's model file
-        :param algo: rl-zoo3's name of its algorithm (None: from rl-zoo3's folder layout)
-        :raises StudioError: for a file that is not a car's model, or one for another observation space
-        """
+        self._map_name(name, (".png",))
+        target = self.maps / name
         try:
-            model = load_car_model(path, algo)
+            found = os.lstat(target)
+        except FileNotFoundError:
+            found = None
+        if found is not None and not stat.S_ISREG(found.st_mode):
+            raise StudioError(f"save to {name!r}: it is a link or not a regular file; choose another name")
+        write_atomically(target, self.map_png)  # a crash leaves the old map whole
+        return f"saved {name} in {self.maps} (SonarCar-v0(map='{target}') reads it)"
+
+    def map_names(self) -> list[str]:
+        """The built-in maps, then the map files of the maps folder (regular files, no links)."""
+        names = []
+        with os.scandir(self.maps) as entries:
+            for entry in entries:
+                plain = MAP_NAME.fullmatch(entry.name) and Path(entry.name).suffix.lower() in MAP_SUFFIXES
+                if plain and entry.is_file(follow_symlinks=False):
+                    names.append(entry.name)
+        return [*BUILTIN_MAPS, *sorted(names)]
+
+    def _map_name(self, name: str, suffixes: tuple[str, ...]) -> str:
+        """:return: the suffix of a plain file name in the maps folder; :raises StudioError: otherwise"""
+        suffix = Path(name).suffix.lower()
+        if not MAP_NAME.fullmatch(name) or suffix not in suffixes:
+            raise StudioError(
+                f"{name[:60]!r} is not a map name: a file name in the maps folder ending in {', '.join(suffixes)}"
+                f" (no folders){' or a built-in map: ' + ', '.join(BUILTIN_MAPS) if len(suffixes) > 1 else ''}"
+            )
+        return suffix
+
+    def _read_map_file(self, name: str) -> bytes:
+        """The bytes of a regular file of the maps folder, not through a link, its size checked first."""
+        try:
+            handle = os.open(self.maps / name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except FileNotFoundError as error:
+            raise StudioError(f"map {name}: no such file in the maps folder") from error
+        except OSError as error:  # ELOOP: a link
+            raise StudioError(f"map {name}: cannot be opened (a link or not readable)") from error
+        try:
+            found = os.fstat(handle)
+            if not stat.S_ISREG(found.st_mode):
+                raise StudioError(f"map {name}: not a regular file")
+            if found.st_size > MAX_MAP_BYTES:
+                raise StudioError(f"map {name}: larger than {MAX_MAP_BYTES} bytes")
+            return os.read(handle, MAX_MAP_BYTES + 1)
+        finally:
+            os.close(handle)
+
+    def load_model(self, name: str, algo: str | None = None) -> str:
+        """
+        :param name: one of :attr:`models`' names
+        :param algo: rl-zoo3's name of its algorithm (None: from rl-zoo3's folder layout)
+        :raises StudioError: for a name not offered, a file that is not a car's model, or one for another
+            observation space
+        """
+        if name not in self.models:
+            raise StudioError(f"no model {name[:60]!r} is offered; start the studio with --model or --models")
+        try:
+            model = load_car_model(self.models[name], algo)
         except ValueError as error:
             raise StudioError(str(error)) from error
         self._call("model", model)
-        return f"driving {model.algo} from {model.path} (trained on {model.env_id})"
+        return f"driving {model.algo} from {name} (trained on {model.env_id})"
 
     def train(self, steps: int) -> str:
         """
@@ -213,29 +296,23 @@ class CarStudio:
 
     # --- inside the worker ------------------------------------------------------------------------
 
-    def _png_of(self, source: str) -> bytes:
+    @staticmethod
+    def _png_of(source: str) -> bytes:
+        """The first map, from the command line: a built-in name or a map file anywhere (the user's own)."""
         if source in BUILTIN_MAPS:
-            car_map = builtin_map(source)
-        else:
-            path = Path(source).expanduser()
-            if path.suffix.lower() == ".png" and path.is_file():
-                return path.read_bytes()
-            try:
-                car_map = load_map(path)
-            except ValueError as error:
-                raise StudioError(f"{error} (or name a built-in map: {', '.join(BUILTIN_MAPS)})") from error
-        scratch = Path(self._workdir.name) / "converted.png"
-        return save_png(car_map, scratch).read_bytes()
+            return encode_png(builtin_map(source))
+        path = Path(source).expanduser()
+        try:
+            car_map = load_map(path)
+        except ValueError as error:
+            raise StudioError(f"{error} (or name a built-in map: {', '.join(BUILTIN_MAPS)})") from error
+        return path.read_bytes() if path.suffix.lower() == ".png" else encode_png(car_map)
 
     def _check(self, png: bytes) -> CarMap:
-        if not png.startswith(b"\x89PNG"):
-            raise StudioError("the map is not a PNG picture")
-        scratch = Path(self._workdir.name) / "checked.png"
-        scratch.write_bytes(png)
         try:
-            car_map = load_map(scratch)
+            car_map = parse_map(png, ".png", "the map")
         except ValueError as error:
-            raise StudioError(str(error).replace(f"map file {scratch}: ", "the map: ")) from error
+            raise StudioError(str(error)) from error
         radius = float(self.model.env_kwargs.get("car_radius", CAR_RADIUS)) if self.model else CAR_RADIUS
         problems = car_map.problems(radius)
         if problems:
@@ -260,7 +337,8 @@ class CarStudio:
             self._venv.close()
         self.model, self._venv = model, venv
         with self._lock:
-            self._state["model"] = dict(algo=model.algo, env_id=model.env_id, path=str(model.path))
+            name = next((key for key, path in self.models.items() if path == model.path), model.path.name)
+            self._state["model"] = dict(algo=model.algo, env_id=model.env_id, name=name)
         self._restart()
 
     def _rebuild(self) -> None:
@@ -351,3 +429,27 @@ class CarStudio:
         trained = model.num_timesteps - start  # whole rollouts: a little more than asked for
         self.report(f"trained {trained} steps on this map" + (f"; saved {saved}" if saved else ""))
         self._restart()
+
+
+def offered_models(files: Sequence[Path] = (), folders: Sequence[Path] = (), depth: int = 4) -> dict[str, Path]:
+    """
+    The models a studio offers its page: each file as named, and every ``.zip`` inside each folder
+    (rl-zoo3's ``<algo>/<env>_<n>/<env>.zip`` layout: up to ``depth`` folders down, no link followed),
+    named by its path inside the folder.
+
+    :return: name → model file
+    """
+    offered = {str(file): Path(file) for file in files}
+    for folder in folders:
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise ValueError(f"--models {folder}: not a folder")
+        for root, subfolders, names in os.walk(folder, followlinks=False):
+            inside = Path(root).relative_to(folder)
+            if len(inside.parts) >= depth:
+                subfolders.clear()
+            for name in sorted(names):
+                path = Path(root) / name
+                if name.endswith(".zip") and not path.is_symlink() and path.is_file():
+                    offered[(inside / name).as_posix()] = path
+    return offered

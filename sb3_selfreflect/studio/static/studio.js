@@ -13,6 +13,9 @@ let tool = "wall";
 let last = null; // the previous pixel of the stroke being drawn
 let noticeSeen = 0;
 let liveSet = false;
+// The run's secret, from the address the command printed; every request to the studio carries it.
+const TOKEN = new URLSearchParams(location.search).get("token") || "";
+const HEADERS = { "X-Studio-Token": TOKEN };
 
 function show(text, kind) {
   message.textContent = text;
@@ -21,7 +24,7 @@ function show(text, kind) {
 
 async function request(path, body, type = "application/json") {
   try {
-    const response = await fetch(path, { method: "POST", body, headers: { "Content-Type": type } });
+    const response = await fetch(path, { method: "POST", body, headers: { ...HEADERS, "Content-Type": type } });
     const answer = await response.json();
     show(answer.message, answer.ok ? "ok" : "error");
     return answer.ok;
@@ -187,14 +190,18 @@ document.getElementById("clear").addEventListener("click", () => {
   submit();
 });
 
-document.getElementById("save").addEventListener("click", () =>
-  request("/api/save", JSON.stringify({ path: document.getElementById("save-path").value })),
-);
+document.getElementById("save").addEventListener("click", async () => {
+  if (await request("/api/save", JSON.stringify({ name: document.getElementById("save-name").value }))) {
+    const text = message.textContent;
+    await listFiles();
+    show(text, "ok");
+  }
+});
 
 document.getElementById("load").addEventListener("click", async () => {
-  if (await request("/api/load", JSON.stringify({ source: document.getElementById("load-path").value }))) {
+  if (await request("/api/load", JSON.stringify({ name: document.getElementById("load-name").value }))) {
     const text = message.textContent;
-    await drawPicture(`/api/map.png?${Date.now()}`);
+    await drawServersMap();
     show(text, "ok");
   }
 });
@@ -211,7 +218,7 @@ document.getElementById("load-file").addEventListener("change", (event) => {
 document.getElementById("load-model").addEventListener("click", () =>
   request(
     "/api/model",
-    JSON.stringify({ path: document.getElementById("model-path").value, algo: document.getElementById("model-algo").value }),
+    JSON.stringify({ name: document.getElementById("model-name-choice").value, algo: document.getElementById("model-algo").value }),
   ),
 );
 
@@ -223,16 +230,49 @@ function metres(value) {
   return value === null || value === undefined ? "–" : `${value.toFixed(2)} m`;
 }
 
+// The current map, fetched with the token and shown through a local object address.
+async function drawServersMap() {
+  const response = await fetch("/api/map.png", { headers: HEADERS, cache: "no-store" });
+  if (!response.ok) throw new Error((await response.json()).message);
+  const address = URL.createObjectURL(await response.blob());
+  try {
+    await drawPicture(address);
+  } finally {
+    URL.revokeObjectURL(address);
+  }
+}
+
+function fill(select, names) {
+  const chosen = select.value;
+  select.replaceChildren(...names.map((name) => new Option(name, name)));
+  if (names.includes(chosen)) select.value = chosen;
+}
+
+// What the page may choose from: the maps folder's files (and the built-in maps), the offered models.
+async function listFiles() {
+  const files = await (await fetch("/api/files", { headers: HEADERS })).json();
+  fill(document.getElementById("load-name"), files.maps);
+  fill(document.getElementById("model-name-choice"), files.models);
+  document.getElementById("load-model").disabled = files.models.length === 0;
+  const saveName = document.getElementById("save-name");
+  if (!saveName.value) saveName.value = files.save_name;
+}
+
 async function poll() {
   try {
-    const state = await (await fetch("/api/state")).json();
+    const response = await fetch("/api/state", { headers: HEADERS });
+    const state = await response.json();
+    if (!response.ok) {
+      show(state.message, "error");
+      return;
+    }
     if (!liveSet) {
-      document.getElementById("live").src = `${location.protocol}//${location.hostname}:${state.camera_port}/stream.mjpg`;
-      document.getElementById("save-path").value = state.save_path;
+      const live = `${location.protocol}//${location.hostname}:${state.camera_port}/stream.mjpg`;
+      document.getElementById("live").src = `${live}?token=${encodeURIComponent(TOKEN)}`;
       liveSet = true;
     }
     const model = state.model;
-    document.getElementById("model-name").textContent = model ? `${model.algo} (${model.env_id}) ${model.path}` : "none";
+    document.getElementById("model-name").textContent = model ? `${model.algo} (${model.env_id}) ${model.name}` : "none";
     const lastEpisode = state.last_episode
       ? `; last ${state.last_episode.success ? "reached the target" : "timed out"} in ${state.last_episode.steps} steps`
       : "";
@@ -259,8 +299,15 @@ async function poll() {
   }
 }
 
-drawPicture("/api/map.png").then(() => {
-  if (message.className === "info") show("Draw on the map; each stroke is checked and the car restarts on it.", "info");
-});
-poll();
-setInterval(poll, 500);
+if (!TOKEN) {
+  show("This address has no token: open the address the car-studio command printed.", "error");
+} else {
+  Promise.all([drawServersMap(), listFiles()]).then(
+    () => {
+      if (message.className === "info") show("Draw on the map; each stroke is checked and the car restarts on it.", "info");
+    },
+    (error) => show(`the studio refused: ${error.message}`, "error"),
+  );
+  poll();
+  setInterval(poll, 500);
+}
