@@ -75,6 +75,11 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, no reflection, epsilon from 0.3": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
     ),
+    # The home test calibrated on near-miss views 0.45-0.7 m from home (sb3_selfreflect.vision.home_test).
+    "SelfReflectAC, calibrated home test": dict(fit=dict(near_miss_radii=(0.45, 0.55, 0.7))),
+    "SelfReflectAC, no reflection, calibrated home test": dict(
+        reflection_kwargs=None, fit=dict(near_miss_radii=(0.45, 0.55, 0.7))
+    ),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }
@@ -109,6 +114,12 @@ def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
         # The paper: home in 35 of 35 episodes, "a desired orientation" (home in view) in 80 %.
         orientation=float(np.mean([bool(r.end_info["orientation_ok"]) for r in records])),
         stages=[s["mean_steps"] for s in result["stages"]],
+        # Training and cool-down: episodes that stopped away from home (the home test passed there),
+        # and episodes that hit the step cap.
+        false_stops=sum(not r.success and r.length < result["config"]["max_episode_steps"] for r in records),
+        capped=sum(r.length >= result["config"]["max_episode_steps"] for r in records),
+        episodes=len(records),
+        home_threshold=result.get("home_threshold"),
         seconds=result["seconds"]["total"],
     )
 
@@ -144,6 +155,9 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 cooldown_episodes=episodes,
                 at_cap=episodes - ended,
                 false_stops=ended - homes,
+                all_false_stops=sum(r.get("false_stops", 0) for r in mine),
+                all_capped=sum(r.get("capped", 0) for r in mine),
+                all_episodes=sum(r.get("episodes", 0) for r in mine),
                 seconds_median=float(np.median([r["seconds"] for r in mine])),
             )
         )
@@ -178,8 +192,8 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| variant | seeds | cool-down success IQM [95 % CI] | median | SPL IQM [95 % CI] | steps / oracle "
         "(successes, median) | at the cap | false stops | training success (median) | home in view at the end "
-        "(median) | stage means (steps) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "(median) | stage means (steps) | all episodes: false stops, at the cap |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = "–" if r["steps_over_oracle_median"] is None else f"{r['steps_over_oracle_median']:.2f}"
@@ -189,7 +203,8 @@ def markdown(rows: list[dict[str, Any]]) -> str:
             f"{r['spl_ci'][1]:.2f}] | {ratio} | {r['at_cap']}/{r['cooldown_episodes']} | "
             f"{r['false_stops']}/{r['cooldown_episodes']} | {r['train_success_median']:.2f} | "
             f"{r['orientation_median']:.2f} | "
-            f"{' / '.join(f'{m:.0f}' for m in r['stage_means'])} |"
+            f"{' / '.join(f'{m:.0f}' for m in r['stage_means'])} | "
+            f"{r['all_false_stops']}, {r['all_capped']} of {r['all_episodes']} |"
         )
     return "\n".join(lines)
 

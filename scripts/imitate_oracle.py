@@ -8,13 +8,15 @@ Each round runs ``--episodes`` episodes from the start region with the current p
 the oracle), labels every state visited with the oracle's first action from there, and fits a
 multinomial logistic regression (L2) on all the labels so far. The frozen greedy policy of each
 round is evaluated on ``--eval-episodes`` start poses with two stopping rules: the protocol's
-visual goal (DeepNRB >= 0.97) and the ground truth (within the goal radius), which separates what
+visual goal (DeepNRB >= 0.97, or the home test calibrated on near-miss views with
+``--near-miss-radii``) and the ground truth (within the goal radius), which separates what
 the policy can do from what the home test lets it show. Labels on held-out states (the last
 round's, before they join the training set) measure how far the features tell the oracle's
 action at all.
 
     python scripts/imitate_oracle.py --rounds 6 --episodes 20
     python scripts/imitate_oracle.py --codes --bumps
+    python scripts/imitate_oracle.py --near-miss-radii 0.45 0.55 0.7
 """
 
 import argparse
@@ -27,8 +29,8 @@ import envs  # noqa: F401  (registers the ids)
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments.imitation import LinearPolicy, rollout
 from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
-from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
-from sb3_selfreflect.vision.visual_goal import VisualGoal
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_test
+from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualReward
 
 
 def main() -> None:
@@ -44,6 +46,13 @@ def main() -> None:
         "--oracle-heading", type=float, default=None, help="degrees: the oracle's labels also face home within this"
     )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides")
+    parser.add_argument(
+        "--near-miss-radii",
+        type=float,
+        nargs="*",
+        default=None,
+        help="metres: calibrate the visual stop's home test on near-miss views at these radii (default: 0.97)",
+    )
     add_goal_view_arguments(parser)
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}", flush=True)
@@ -52,9 +61,12 @@ def main() -> None:
     env.reset(seed=0)
     world = env.unwrapped
     assert isinstance(world, VisualHomingEnv)
-    fit = FeatureFit(**goal_view_layout(args), feature_kwargs={"include_codes": args.codes})
+    radii = None if args.near_miss_radii is None else tuple(args.near_miss_radii)
+    fit = FeatureFit(**goal_view_layout(args), feature_kwargs={"include_codes": args.codes}, near_miss_radii=radii)
     features = fit_features(world, fit, seed=0)
-    goal = VisualGoal(features, observe_bumps=args.bumps)
+    home = fit_home_test(world, fit, features)
+    goal = VisualGoal(features, VisualReward(goal_threshold=home.threshold), observe_bumps=args.bumps)
+    print(f"home test: DeepNRB >= {home.threshold:.4f}", flush=True)
     print(f"features: {goal.observation_space.shape[0]} (codes {args.codes}, bump {args.bumps})", flush=True)
     tolerance = None if args.oracle_heading is None else float(np.deg2rad(args.oracle_heading))
 

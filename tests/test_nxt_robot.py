@@ -28,6 +28,8 @@ from envs.nxt.robot import NXTRobotVecEnv, RobotReflex
 from envs.nxt.transition_log import read_log
 from envs.nxt.twin import DigitalTwin
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.home_test import HomeTest
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
@@ -497,9 +499,11 @@ def test_twin_runs_from_the_command_line() -> None:
 def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
     common = ["--camera-url", twin.camera_url, "--server-port", str(twin.nxt_port), "--time-scale", str(SCALE)]
 
-    def run(*args: str) -> subprocess.CompletedProcess:
+    def run(*args: str, stdin: str = "") -> subprocess.CompletedProcess:
         command = [sys.executable, "-m", "sb3_selfreflect", "robot", *args]
-        return subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False)
+        return subprocess.run(
+            command, cwd=tmp_path, input=stdin, capture_output=True, text=True, timeout=300, check=False
+        )
 
     views = run("goal-views", *common, "--n", "3", "--out", "goal_views.npz")
     assert views.returncode == 0, views.stderr[-1500:]
@@ -507,13 +511,38 @@ def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
     assert explore.returncode == 0, explore.stderr[-1500:]
     assert np.load(tmp_path / "goal_views.npz")["images"].shape == (3, 120, 160, 3)
     assert np.load(tmp_path / "exploration.npz")["images"].shape == (31, 120, 160, 3)
+    near = run("near-misses", *common, "--places", "2", "--n", "3", "--out", "near.npz", stdin="\n\n")
+    assert near.returncode == 0, near.stderr[-1500:]
+    assert near.stdout.count("near miss ") == 2 and np.load(tmp_path / "near.npz")["images"].shape == (6, 120, 160, 3)
     fit = run(
         "fit-features", "--goal-views", "goal_views.npz", "--exploration", "exploration.npz", "--out", "features.npz"
     )
     assert fit.returncode == 0, fit.stderr[-1500:]
-    train = run(
-        "train", *common, "--features", "features.npz", "--episodes", "2", "--max-episode-steps", "4", "--out", "run"
+    lone = run(
+        "fit-features",
+        "--goal-views",
+        "goal_views.npz",
+        "--exploration",
+        "exploration.npz",
+        "--out",
+        "f.npz",
+        "--near-misses",
+        "near.npz",
     )
+    assert lone.returncode == 2 and "go together" in lone.stderr
+    calibrated = run(
+        "fit-features", "--goal-views", "goal_views.npz", "--exploration", "exploration.npz", "--out", "features.npz",
+        "--near-misses", "near.npz", "--home-test", "home_test.json",
+    )  # fmt: skip
+    assert calibrated.returncode == 0, calibrated.stderr[-1500:]
+    features = DeepNRBFeatures.load(tmp_path / "features.npz")
+    home = HomeTest.load(tmp_path / "home_test.json")
+    nrb = features.deep_nrb(np.load(tmp_path / "near.npz")["images"])
+    assert home.threshold >= 0.97 and not home(nrb).any()  # none of the operator's near misses is home
+    train = run(
+        "train", *common, "--features", "features.npz", "--home-test", "home_test.json",
+        "--episodes", "2", "--max-episode-steps", "4", "--out", "run",
+    )  # fmt: skip
     assert train.returncode == 0, train.stderr[-1500:]
     assert (tmp_path / "run/model.zip").exists() and not list((tmp_path / "run").glob(".*tmp*"))
     loaded = SelfReflectAC.load(tmp_path / "run/model.zip")
@@ -522,3 +551,34 @@ def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
     assert motors_stopped(twin)
     broken = run("train", *common, "--features", "missing.npz", "--episodes", "1", "--out", "run2")
     assert broken.returncode == 2 and "missing.npz" in broken.stderr and "Traceback" not in broken.stderr
+
+
+def test_near_miss_views_are_taken_where_the_operator_puts_the_robot(twin, tmp_path) -> None:
+    from sb3_selfreflect.experiments.robot import record_near_misses
+    from sb3_selfreflect.vision.home_test import near_miss_poses
+
+    world = twin.world
+    home = world.spec_arena.home
+    places = [p for p in near_miss_poses(home, (home[0], world.spec_arena.size / 2), (0.55,), 8, (0.0,))]
+    with twin.brick.lock:
+        places = [p for p in places if not world.robot.place(*p)][:2]
+    prompts: list[str] = []
+
+    def operator(prompt: str) -> None:  # carries the twin's robot to the next place, as a person would
+        prompts.append(prompt)
+        with twin.brick.lock:  # the twin's simulation drives the same PyBullet client
+            twin.world.robot.place(*places[len(prompts) - 1])
+
+    env = robot(twin, tmp_path)
+    try:
+        views = record_near_misses(env, len(places), n=1, wait=operator)
+    finally:
+        env.close()
+    assert len(prompts) == 2 and "near miss 1 of 2" in prompts[0] and "facing the poster" in prompts[0]
+    assert views.shape == (2, 120, 160, 3)
+    for view, place in zip(views, places):  # each view is the camera at its place, through the stream's JPEG
+        with twin.brick.lock:
+            world.robot.place(*place)
+            expected = world.camera()
+        assert np.abs(view.astype(int) - expected.astype(int)).mean() < 6
+    assert not np.array_equal(views[0], views[1])

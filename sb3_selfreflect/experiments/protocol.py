@@ -27,7 +27,7 @@ from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
-from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_test
 from sb3_selfreflect.vision.visual_goal import SIGMOID_CRITIC_REWARD, VisualGoalWrapper
 
 ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
@@ -270,10 +270,12 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
         print(f"[1/3] goal views, exploratory run ({images} images), feature fit", file=sys.stderr, flush=True)
     features = fit_features(world.unwrapped, config.fit, config.seed)
     features.save(out / "features.npz")
+    home_test = fit_home_test(world.unwrapped, config.fit, features)
     prepared = time.perf_counter()
 
     shift = SIGMOID_CRITIC_REWARD if config.paper_configuration and config.algo == "selfreflect_ac" else {}
-    env = Monitor(VisualGoalWrapper(world, features, {**shift, **config.reward_kwargs}, config.observe_bumps))
+    reward = {**shift, "goal_threshold": home_test.threshold, **config.reward_kwargs}
+    env = Monitor(VisualGoalWrapper(world, features, reward, config.observe_bumps))
     model = make_model(config, env, features, str(out / "tensorboard"))
     if verbose:
         print(f"[2/3] {config.training_episodes} training episodes, [3/3] cool-down", file=sys.stderr, flush=True)
@@ -307,6 +309,7 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
         stages=stages,
         cooldown_success_rate=float(np.mean([r.success for r in cooled])) if cooled else None,
         feature_model=dict(n_features=features.n_features, reconstruction_error=features.reconstruction_error),
+        home_threshold=home_test.threshold,
         seconds=seconds,
     )
     write_atomically(out / "episodes.json", json.dumps(result, indent=2))

@@ -4,13 +4,21 @@ feature model, then training. Each stage saves a file the next one loads.
 
     sb3-selfreflect twin --nxt-port 2727 --camera-port 8000
     sb3-selfreflect robot goal-views --out goal_views.npz  ...
+    sb3-selfreflect robot near-misses --places 8 --out near_misses.npz ...
     sb3-selfreflect robot explore --steps 300 --out exploration.npz ...
-    sb3-selfreflect robot fit-features --goal-views goal_views.npz --exploration exploration.npz --out features.npz
-    sb3-selfreflect robot train --features features.npz --episodes 30 --out runs/robot ...
+    sb3-selfreflect robot fit-features --goal-views goal_views.npz --exploration exploration.npz --out features.npz \
+        --near-misses near_misses.npz --home-test home_test.json
+    sb3-selfreflect robot train --features features.npz --home-test home_test.json --episodes 30 --out runs/robot ...
+
+``near-misses`` asks the operator to put the robot at each of a few places just outside home
+(0.45-0.7 m away, facing the poster) and takes views there as at home; ``fit-features`` then
+calibrates the home test on them (:mod:`sb3_selfreflect.vision.home_test`).
 """
 
 import argparse
 import json
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +32,8 @@ from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_a
 from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.features import DeepNRBFeatures
-from sb3_selfreflect.vision.visual_goal import VisualGoal
+from sb3_selfreflect.vision.home_test import HomeTest
+from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualReward
 
 # A small turn in place, for the goal views (~10° on an NXT base).
 GOAL_VIEW_TURN = ActionSpec(-40, 40, 0.05)
@@ -45,6 +54,31 @@ def record_goal_views(env: NXTRobotVecEnv, n: int = 5, turn: ActionSpec = GOAL_V
         views.append(env.act_spec(turn))
     env.link.stop()
     return np.stack(views)
+
+
+def record_near_misses(
+    env: NXTRobotVecEnv, places: int, n: int = 3, wait: Callable[[str], object] = input, settle: float = 0.5
+) -> np.ndarray:
+    """
+    The near-miss views of the identification stage: for each of ``places`` places the operator
+    puts the robot just outside home (0.45-0.7 m away, round home, facing the poster), and it
+    takes ``n`` views there as at home (:func:`record_goal_views`).
+
+    :param wait: shows the operator what to do and returns when the robot stands there (a prompt
+        on the terminal)
+    :param settle: seconds to wait after that, so that no frame taken before the robot stood there
+        (still on its way from the camera) is kept
+    :return: (places * n, H, W, 3) uint8
+    """
+    views = []
+    for place in range(places):
+        wait(
+            f"near miss {place + 1} of {places}: put the robot 0.45-0.7 m from home, facing the poster "
+            "(each place on another side of home), then press Enter "
+        )
+        time.sleep(settle)
+        views.append(record_goal_views(env, n))
+    return np.concatenate(views)
 
 
 def record_exploration(env: NXTRobotVecEnv, steps: int, seed: int = 0) -> np.ndarray:
@@ -90,7 +124,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="sb3-selfreflect robot", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     stages = parser.add_subparsers(dest="stage", required=True)
-    for name in ("goal-views", "explore", "train"):
+    for name in ("goal-views", "near-misses", "explore", "train"):
         stage = stages.add_parser(name)
         stage.add_argument("--camera-url", required=True, help="e.g. http://raspberrypi.local:8000/stream.mjpg")
         stage.add_argument("--backend", action="append", help="nxt-python backend: usb, bluetooth, socket (repeatable)")
@@ -116,10 +150,17 @@ def _parser() -> argparse.ArgumentParser:
         stage.add_argument("--seed", type=int, default=0)
     stages.choices["goal-views"].add_argument("--n", type=int, default=5, help="number of views")
     stages.choices["goal-views"].add_argument("--out", type=Path, required=True)
+    near = stages.choices["near-misses"]
+    near.add_argument("--places", type=int, default=8, help="places just outside home the operator puts it at")
+    near.add_argument("--n", type=int, default=3, help="views at each place")
+    near.add_argument("--out", type=Path, required=True)
     stages.choices["explore"].add_argument("--steps", type=int, default=300)
     stages.choices["explore"].add_argument("--out", type=Path, required=True)
     train = stages.choices["train"]
     train.add_argument("--features", type=Path, required=True)
+    train.add_argument(
+        "--home-test", type=Path, default=None, help="fit-features' calibrated home test (default: DeepNRB 0.97)"
+    )
     train.add_argument("--episodes", type=int, default=30)
     train.add_argument("--max-episode-steps", type=int, default=500)
     train.add_argument("--out", type=Path, required=True, help="folder: model.zip, episodes.json, log/, tensorboard/")
@@ -127,6 +168,8 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--goal-views", type=Path, required=True)
     fit.add_argument("--exploration", type=Path, required=True)
     fit.add_argument("--out", type=Path, required=True)
+    fit.add_argument("--near-misses", type=Path, default=None, help="near-misses' views: calibrate the home test")
+    fit.add_argument("--home-test", type=Path, default=None, help="where to write the calibrated home test (.json)")
     fit.add_argument("--seed", type=int, default=0)
     return parser
 
@@ -152,18 +195,24 @@ def _env(args: argparse.Namespace, **kwargs) -> NXTRobotVecEnv:
 
 def main(argv: list[str]) -> None:
     """Run one stage of the robot protocol."""
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
     if args.stage == "fit-features":
+        if (args.near_misses is None) != (args.home_test is None):
+            parser.error("--near-misses and --home-test go together: the views to calibrate on, the file to write")
         goal = np.load(args.goal_views)["images"]
         images = np.load(args.exploration)["images"]
-        path = DeepNRBFeatures(seed=args.seed).fit(images, goal).save(args.out)
-        print(f"feature model: {path}")
+        features = DeepNRBFeatures(seed=args.seed).fit(images, goal)
+        print(f"feature model: {features.save(args.out)}")
+        if args.near_misses is not None:
+            test = HomeTest.calibrate(features, np.load(args.near_misses)["images"])
+            print(f"home test: DeepNRB >= {test.threshold:.4f}: {test.save(args.home_test)}")
         return
     if args.stage == "train":
         features = DeepNRBFeatures.load(args.features)
-        env = _env(
-            args, goal=VisualGoal(features), max_episode_steps=args.max_episode_steps, log_dir=str(args.out / "log")
-        )
+        home = HomeTest.load(args.home_test) if args.home_test is not None else HomeTest()
+        goal = VisualGoal(features, VisualReward(goal_threshold=home.threshold))
+        env = _env(args, goal=goal, max_episode_steps=args.max_episode_steps, log_dir=str(args.out / "log"))
         try:
             train_on_robot(
                 env,
@@ -181,11 +230,12 @@ def main(argv: list[str]) -> None:
         return
     env = _env(args)
     try:
-        images = (
-            record_goal_views(env, args.n)
-            if args.stage == "goal-views"
-            else record_exploration(env, args.steps, args.seed)
-        )
+        if args.stage == "goal-views":
+            images = record_goal_views(env, args.n)
+        elif args.stage == "near-misses":
+            images = record_near_misses(env, args.places, args.n)
+        else:
+            images = record_exploration(env, args.steps, args.seed)
     finally:
         env.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -13,6 +13,7 @@ import numpy as np
 from envs.actions import exploration_action
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.home_test import HomeTest, near_miss_poses
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
 
 
@@ -27,6 +28,9 @@ class FeatureFit:
     :param exploration_images: images of the exploratory run
     :param exploration_walk: steps of random walk from each place the robot is put down
     :param feature_kwargs: keyword arguments of :class:`DeepNRBFeatures`
+    :param near_miss_radii: metres from home of the operator's near-miss rings
+        (:func:`~sb3_selfreflect.vision.home_test.near_miss_poses`) that calibrate the home test;
+        ``None``: none, the paper's threshold
     """
 
     # 9 headings x 6 distances: with 5 x 3, 2 % of the views facing the poster 0.45-0.9 m from home
@@ -37,6 +41,7 @@ class FeatureFit:
     exploration_images: int = 400
     exploration_walk: int = 20
     feature_kwargs: dict[str, Any] = field(default_factory=dict)
+    near_miss_radii: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("n_goal_views", "exploration_images", "exploration_walk"):
@@ -91,6 +96,25 @@ def fit_features(world: VisualHomingEnv, fit: FeatureFit, seed: int = 0) -> Deep
     goal_views = world.goal_views(fit.n_goal_views, fit.goal_view_spread, tuple(fit.goal_view_distances))
     images, _ = explore(world, fit.exploration_images, np.random.default_rng(seed), fit.exploration_walk)
     return DeepNRBFeatures(**{"seed": seed, **fit.feature_kwargs}).fit(images, goal_views)
+
+
+def fit_home_test(world: VisualHomingEnv, fit: FeatureFit, features: DeepNRBFeatures) -> HomeTest:
+    """
+    The home test of the identification stage: the paper's threshold, or (``fit.near_miss_radii``)
+    one calibrated on the views of the near-miss places inside no wall.
+
+    :param world: the simulated world
+    :param fit: the identification settings
+    :param features: the fitted features
+    """
+    if fit.near_miss_radii is None:
+        return HomeTest()
+    home = world.spec_arena.home
+    poses = near_miss_poses(home, (home[0], world.spec_arena.size / 2), tuple(fit.near_miss_radii))
+    saved = world.robot.pose.copy()
+    views = [world.camera() for pose in poses if not world.robot.place(*pose)]  # place(): True when blocked
+    world.robot.place(*saved)
+    return HomeTest.calibrate(features, np.stack(views))
 
 
 class SimulatedVisualGoalWrapper(VisualGoalWrapper):

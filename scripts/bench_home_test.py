@@ -1,0 +1,171 @@
+"""
+The home test alone (``sb3_selfreflect.vision.home_test``), on the protocol's world and features:
+for each world seed, the features fitted as the protocol fits them (``fit_features``), the
+near-miss views an operator takes (:func:`near_miss_poses`, inside no wall), and held-out poses
+that neither fit nor calibrate anything:
+
+1. by distance ring from home (0-0.2, 0.2-0.4, 0.4-0.5, 0.5-0.6, 0.6-1.0, > 1.0 m), random
+   headings: the share of views the test calls home (targets: 0 beyond 0.6 m, <= 0.5 % at 0.4-0.6 m);
+2. the same rings facing the poster within 30 degrees (where a learner that drives at the poster
+   stops);
+3. found at home: from poses within 0.3 m of home facing within 30 degrees of the poster, the
+   share from which the test says home at once or after at most 3 noise-free actions of the
+   learner's own (forward, left, right), and the mean fewest actions.
+
+Each test is compared on the same views: the paper's threshold (0.97) and the calibrated one.
+
+    python scripts/bench_home_test.py --seeds 5 --json docs/results/home_test.json
+"""
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import envs  # noqa: F401  (registers VisualHoming-v0)
+from envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.home_test import HomeTest, near_miss_poses
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
+
+RINGS: tuple[tuple[float, float], ...] = ((0, 0.2), (0.2, 0.4), (0.4, 0.5), (0.5, 0.6), (0.6, 1.0), (1.0, np.inf))
+
+
+def views_at(world: VisualHomingEnv, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:return: the camera views of the poses inside no wall, and those poses"""
+    views, kept = [], []
+    for pose in poses:
+        if not world.robot.place(*pose):  # True: it would touch a wall
+            views.append(world.camera())
+            kept.append(pose)
+    return np.stack(views), np.array(kept)
+
+
+def held_out_poses(
+    world: VisualHomingEnv, rng: np.random.Generator, n: int, ring: tuple[float, float], facing: float | None
+) -> np.ndarray:
+    """``n`` free poses in ``ring`` metres of home; random headings, or within ``facing`` degrees of the poster."""
+    hx, hy, _ = world.spec_arena.home
+    half = world.spec_arena.size / 2 - world.robot.spec.radius
+    poster = (hx, world.spec_arena.size / 2)
+    poses: list[tuple[float, float, float]] = []
+    while len(poses) < n:
+        if np.isfinite(ring[1]):
+            radius, angle = np.sqrt(rng.uniform(ring[0] ** 2, ring[1] ** 2)), rng.uniform(0, 2 * np.pi)
+            x, y = hx + radius * np.cos(angle), hy + radius * np.sin(angle)
+        else:
+            x, y = rng.uniform(-half, half, 2)
+        if not ring[0] <= np.hypot(x - hx, y - hy) < ring[1]:
+            continue
+        heading = (
+            rng.uniform(-np.pi, np.pi)
+            if facing is None
+            else np.arctan2(poster[1] - y, poster[0] - x) + np.deg2rad(rng.uniform(-facing, facing))
+        )
+        if not world.robot.place(x, y, heading):
+            poses.append((x, y, heading))
+    return np.array(poses)
+
+
+def fewest_actions(world: VisualHomingEnv, features: DeepNRBFeatures, tests: dict[str, HomeTest], pose: Any) -> dict:
+    """:return: per test, the fewest noise-free actions (0-3) after which it says home from ``pose``, or None"""
+    found: dict[str, int | None] = dict.fromkeys(tests)
+    for length in range(4):
+        for actions in itertools.product(range(3), repeat=length):
+            world.robot.place(*pose)
+            for action in actions:
+                distance = world.motion.forward_step if action == 0 else 0.0
+                turn = 0.0 if action == 0 else (1 if action == 1 else -1) * world.motion.turn_angle
+                world.robot.move(distance, turn)
+            nrb = features.deep_nrb(world.camera())[0]
+            for name, test in tests.items():
+                if found[name] is None and test(nrb):
+                    found[name] = length
+        if all(v is not None for v in found.values()):
+            break
+    return found
+
+
+def run_seed(seed: int, per_ring: int, reach_poses: int) -> dict[str, Any]:
+    env = gym.make("VisualHoming-v0", terminate_on_success=False)
+    env.reset(seed=seed)
+    world = env.unwrapped
+    assert isinstance(world, VisualHomingEnv)
+    features = fit_features(world, FeatureFit(), seed)
+    home = world.spec_arena.home
+    poster = (home[0], world.spec_arena.size / 2)
+    near_views, near_poses = views_at(world, near_miss_poses(home, poster))
+    tests = {"paper 0.97": HomeTest(), "calibrated": HomeTest.calibrate(features, near_views)}
+    rng = np.random.default_rng(10_000 + seed)
+    rings: dict[str, Any] = {}
+    for kind, facing in (("random heading", None), ("facing the poster", 30.0)):
+        for ring in RINGS:
+            poses = held_out_poses(world, rng, per_ring, ring, facing)
+            nrb = features.deep_nrb(views_at(world, poses)[0])
+            rings[f"{kind} {ring[0]}-{ring[1]}"] = {name: int(test(nrb).sum()) for name, test in tests.items()}
+    home_poses = held_out_poses(world, rng, reach_poses, (0.0, 0.3), 30.0)
+    reach = [fewest_actions(world, features, tests, pose) for pose in home_poses]
+    env.close()
+    return dict(
+        seed=seed,
+        thresholds={name: test.threshold for name, test in tests.items()},
+        near_misses=len(near_poses),
+        per_ring=per_ring,
+        rings=rings,
+        reach={name: [r[name] for r in reach] for name in tests},
+    )
+
+
+def summary(results: list[dict[str, Any]]) -> str:
+    names = list(results[0]["thresholds"])
+    lines = [
+        "thresholds per seed: " + "; ".join(f"{n} {[round(r['thresholds'][n], 4) for r in results]}" for n in names)
+    ]
+    lines.append(f"{'views called home':32s}" + "".join(f"{n:>16s}" for n in names))
+    for ring in results[0]["rings"]:
+        total = sum(r["per_ring"] for r in results)
+        cells = [sum(r["rings"][ring][n] for r in results) for n in names]
+        lines.append(f"{ring:32s}" + "".join(f"{c:>7d} ({c / total:6.2%})" for c in cells))
+    for name in names:
+        found = [s for r in results for s in r["reach"][name]]
+        reached = [s for s in found if s is not None]
+        mean = f"{np.mean(reached):.2f}" if reached else "-"
+        lines.append(
+            f"found within 3 actions from {len(found)} poses <= 0.3 m, +-30 deg ({name}): "
+            f"{len(reached)}/{len(found)} ({len(reached) / len(found):.1%}); at once {found.count(0)}; "
+            f"mean fewest actions {mean}"
+        )
+    return "\n".join(lines)
+
+
+def parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, default=5, help="world seeds 0..N-1")
+    parser.add_argument("--per-ring", type=int, default=400, help="held-out views per ring and heading kind")
+    parser.add_argument("--reach-poses", type=int, default=60, help="poses near home for the 3-action search")
+    parser.add_argument("--json", type=Path, default=None, help="write the per-seed results here")
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
+    torch.set_num_threads(1)
+    print(f"command: python {' '.join(sys.argv)}", flush=True)
+    results = []
+    for seed in range(args.seeds):
+        results.append(run_seed(seed, args.per_ring, args.reach_poses))
+        print(f"seed {seed}: thresholds {results[-1]['thresholds']}", flush=True)
+    print(summary(results))
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()
