@@ -33,7 +33,7 @@ from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_
 from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualReward
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=6, help="DAgger rounds after the oracle's")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per round")
@@ -54,7 +54,11 @@ def main() -> None:
         help="metres: calibrate the visual stop's home test on near-miss views at these radii (default: 0.97)",
     )
     add_goal_view_arguments(parser)
-    args = parser.parse_args()
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     world_kwargs = protocol_world(args.world)
     env = gym.make("VisualHoming-v0", max_episode_steps=None, **{**world_kwargs, "terminate_on_success": False})
