@@ -31,20 +31,10 @@ import torch
 import envs  # noqa: F401  (registers VisualHoming-v0)
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
-from sb3_selfreflect.vision.home_test import HomeTest, near_miss_poses
-from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
+from sb3_selfreflect.vision.home_test import HomeTest
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, near_miss_views, views_at
 
 RINGS: tuple[tuple[float, float], ...] = ((0, 0.2), (0.2, 0.4), (0.4, 0.5), (0.5, 0.6), (0.6, 1.0), (1.0, np.inf))
-
-
-def views_at(world: VisualHomingEnv, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:return: the camera views of the poses inside no wall, and those poses"""
-    views, kept = [], []
-    for pose in poses:
-        if not world.robot.place(*pose):  # True: it would touch a wall
-            views.append(world.camera())
-            kept.append(pose)
-    return np.stack(views), np.array(kept)
 
 
 def held_out_poses(
@@ -73,16 +63,16 @@ def held_out_poses(
     return np.array(poses)
 
 
-def fewest_actions(world: VisualHomingEnv, features: DeepNRBFeatures, tests: dict[str, HomeTest], pose: Any) -> dict:
+def fewest_actions(
+    world: VisualHomingEnv, features: DeepNRBFeatures, tests: dict[str, HomeTest], pose: np.ndarray
+) -> dict[str, int | None]:
     """:return: per test, the fewest noise-free actions (0-3) after which it says home from ``pose``, or None"""
     found: dict[str, int | None] = dict.fromkeys(tests)
     for length in range(4):
         for actions in itertools.product(range(3), repeat=length):
             world.robot.place(*pose)
             for action in actions:
-                distance = world.motion.forward_step if action == 0 else 0.0
-                turn = 0.0 if action == 0 else (1 if action == 1 else -1) * world.motion.turn_angle
-                world.robot.move(distance, turn)
+                world.robot.move(*world.motion.displacement(action))
             nrb = features.deep_nrb(world.camera())[0]
             for name, test in tests.items():
                 if found[name] is None and test(nrb):
@@ -98,9 +88,7 @@ def run_seed(seed: int, per_ring: int, reach_poses: int) -> dict[str, Any]:
     world = env.unwrapped
     assert isinstance(world, VisualHomingEnv)
     features = fit_features(world, FeatureFit(), seed)
-    home = world.spec_arena.home
-    poster = (home[0], world.spec_arena.size / 2)
-    near_views, near_poses = views_at(world, near_miss_poses(home, poster))
+    near_views = near_miss_views(world)
     tests = {"paper 0.97": HomeTest(), "calibrated": HomeTest.calibrate(features, near_views)}
     rng = np.random.default_rng(10_000 + seed)
     rings: dict[str, Any] = {}
@@ -115,7 +103,7 @@ def run_seed(seed: int, per_ring: int, reach_poses: int) -> dict[str, Any]:
     return dict(
         seed=seed,
         thresholds={name: test.threshold for name, test in tests.items()},
-        near_misses=len(near_poses),
+        near_misses=len(near_views),
         per_ring=per_ring,
         rings=rings,
         reach={name: [r[name] for r in reach] for name in tests},

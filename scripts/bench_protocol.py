@@ -28,6 +28,7 @@ from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
+from sb3_selfreflect.vision.home_test import NEAR_MISS_RADII
 from sb3_selfreflect.vision.simulated import FeatureFit
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -76,9 +77,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
     ),
     # The home test calibrated on near-miss views 0.45-0.7 m from home (sb3_selfreflect.vision.home_test).
-    "SelfReflectAC, calibrated home test": dict(fit=dict(near_miss_radii=(0.45, 0.55, 0.7))),
+    "SelfReflectAC, calibrated home test": dict(fit=dict(near_miss_radii=NEAR_MISS_RADII)),
     "SelfReflectAC, no reflection, calibrated home test": dict(
-        reflection_kwargs=None, fit=dict(near_miss_radii=(0.45, 0.55, 0.7))
+        reflection_kwargs=None, fit=dict(near_miss_radii=NEAR_MISS_RADII)
     ),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),

@@ -123,9 +123,7 @@ def greedy_climber(world: VisualHomingEnv, features: DeepNRBFeatures, episodes: 
             pose = world.robot.pose.copy()
             scores = []
             for action in range(3):
-                distance = world.motion.forward_step if action == 0 else 0.0
-                turn = 0.0 if action == 0 else (1 if action == 1 else -1) * world.motion.turn_angle
-                bumped, _, _ = world.robot.move(distance, turn)
+                bumped, _, _ = world.robot.move(*world.motion.displacement(action))
                 scores.append(features.deep_nrb(world.camera())[0] - (0.05 if bumped else 0.0))
                 world.robot.place(*pose)
             _, _, _, _, info = world.step(int(np.argmax(scores)))

@@ -377,3 +377,26 @@ def test_a_link_planted_beside_a_checkpoint_is_not_followed(tmp_path: Path) -> N
     assert (checkpoints / "map.png").read_bytes() == b"new map" and not (checkpoints / "map.png").is_symlink()
     leftovers = {p.name for p in checkpoints.iterdir()} - {"model.zip", "map.png"}
     assert all((checkpoints / name).is_symlink() for name in leftovers)  # only what was planted
+
+
+@pytest.mark.parametrize(
+    "normalize", ["true", "\"{'norm_obs': True, 'norm_reward': False}\"", '"dict(norm_obs=True, norm_reward=False)"']
+)
+def test_saved_configurations_read_as_rl_zoo_reads_them_without_evaluating(tmp_path: Path, normalize: str) -> None:
+    from rl_zoo3.utils import get_saved_hyperparams
+
+    from sb3_selfreflect.studio.car_models import saved_hyperparams
+
+    (tmp_path / "config.yml").write_text(f"frame_stack: 4\nnormalize: {normalize}\n")
+    expected = get_saved_hyperparams(str(tmp_path), norm_reward=True, test_mode=False)  # rl-zoo3 eval()s strings
+    assert saved_hyperparams(tmp_path) == expected
+
+
+def test_a_normalize_string_that_is_code_is_refused_not_run(tmp_path: Path) -> None:
+    from sb3_selfreflect.studio.car_models import saved_hyperparams
+
+    marker = tmp_path / "marker"
+    (tmp_path / "config.yml").write_text(f"normalize: \"__import__('os').system('touch {marker}')\"\n")
+    with pytest.raises(ValueError, match="normalize is neither a literal dict"):
+        saved_hyperparams(tmp_path)
+    assert not marker.exists()

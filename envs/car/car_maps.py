@@ -280,6 +280,18 @@ def load_map(
     :raises ValueError: naming the file and what is wrong with it
     """
     path = Path(path)
+    car_map = parse_map(read_map_file(path), path.suffix, f"map file {path}", sand_colour, pixels_per_metre)
+    return replace(car_map, name=str(path))
+
+
+def read_map_file(path: str | Path) -> bytes:
+    """
+    The bytes of a map file, its type, kind and size checked before it is read.
+
+    :raises ValueError: naming the file, for an unknown type, a missing file, one that is not a
+        regular file, or one larger than :data:`MAX_MAP_BYTES`
+    """
+    path = Path(path)
     if path.suffix.lower() not in MAP_SUFFIXES:
         raise ValueError(f"map file {path}: unknown type {path.suffix!r}; use .yaml, .yml, .json or .png")
     if not path.exists():
@@ -288,8 +300,7 @@ def load_map(
         raise ValueError(f"map file {path}: not a regular file")
     if path.stat().st_size > MAX_MAP_BYTES:
         raise ValueError(f"map file {path}: larger than {MAX_MAP_BYTES} bytes")
-    car_map = parse_map(path.read_bytes(), path.suffix, f"map file {path}", sand_colour, pixels_per_metre)
-    return replace(car_map, name=str(path))
+    return path.read_bytes()
 
 
 def parse_map(
@@ -337,9 +348,6 @@ def parse_map(
         car_map = _from_dict(parsed, name)
     else:
         raise ValueError(f"{name}: unknown type {suffix!r}; use .yaml, .yml, .json or .png")
-    parts = len(car_map.walls) + len(car_map.sand)
-    if parts > MAX_MAP_PARTS:
-        raise ValueError(f"{name}: {parts} walls and sand patches; at most {MAX_MAP_PARTS}")
     return car_map
 
 

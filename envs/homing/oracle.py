@@ -52,6 +52,12 @@ class Motion:
     forward_step: float
     turn_angle: float
 
+    def displacement(self, action: int) -> tuple[float, float]:
+        """:return: (metres driven, radians turned) of ``action`` without noise"""
+        if action == FORWARD:
+            return self.forward_step, 0.0
+        return 0.0, self.turn_angle if action == TURN_LEFT else -self.turn_angle
+
 
 class GeodesicField:
     """

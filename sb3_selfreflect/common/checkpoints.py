@@ -11,6 +11,16 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+# Read once, at import: setting the umask to read it is not safe while other threads create files.
+_UMASK = _read_umask()
+
+
 def _write_atomically(path: str | Path, write: Callable[[io.BufferedWriter], object]) -> Path:
     """
     ``write`` into a new file beside ``path`` (created exclusively, under a name no one can predict),
@@ -27,21 +37,16 @@ def _write_atomically(path: str | Path, write: Callable[[io.BufferedWriter], obj
             file.flush()
             os.fsync(file.fileno())
         try:
-            mode = stat.S_IMODE(os.lstat(path).st_mode) if path.is_file() and not path.is_symlink() else None
+            replaced = os.lstat(path)
+            mode = stat.S_IMODE(replaced.st_mode) if stat.S_ISREG(replaced.st_mode) else None
         except FileNotFoundError:
             mode = None
-        os.chmod(temporary, mode if mode is not None else 0o666 & ~_umask())
+        os.chmod(temporary, mode if mode is not None else 0o666 & ~_UMASK)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
     return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_atomically(path: str | Path, text: str | bytes) -> Path:

@@ -1,5 +1,5 @@
 """
-Who may talk to the car studio, as Jupyter and TensorBoard decide it for a local web tool: a
+Who may talk to the car studio, as Jupyter decides it for a local web tool: a
 request must name the studio's own address in ``Host`` (a rebound DNS name does not), carry the
 run's secret token, and, when it changes anything, come from the studio's own page (``Origin``).
 """
@@ -85,4 +85,4 @@ def _split_host(header: str) -> tuple[str, int | None]:
         port = rest[1:] if rest.startswith(":") else ""
     else:
         name, _, port = header.rpartition(":") if ":" in header else (header, "", "")
-    return name, int(port) if port.isdigit() else None
+    return name, int(port) if port.isascii() and port.isdigit() else None

@@ -3,10 +3,10 @@ A trained car found as rl-zoo3's ``enjoy`` finds it: the algorithm from the log 
 ``config.yml`` (frame stack, normalisation, ``env_kwargs``), ``args.yml`` and ``vecnormalize.pkl``;
 and the vectorised ``SonarCar-v0`` world it drives in, on any map.
 
-A model folder is code: SB3's zip and ``vecnormalize.pkl`` are pickles, and ``config.yml`` names
-wrapper classes to import. Load only folders of your own. The YAML files are read with a safe
-loader that knows the one Python type rl-zoo3 writes there (``OrderedDict``), so they at least run
-nothing.
+A model folder is code: SB3's zip holds cloudpickled objects, ``vecnormalize.pkl`` is a pickle,
+and ``config.yml`` names wrapper classes to import. Load only folders of your own. The YAML files
+are read with a safe loader that knows the one Python type rl-zoo3 writes there (``OrderedDict``),
+so they at least run nothing.
 """
 
 import ast
@@ -213,13 +213,32 @@ def saved_hyperparams(stats_path: Path) -> tuple[dict[str, Any], str | None]:
     normalize = hyperparams["normalize"]
     if isinstance(normalize, str):
         try:
-            normalize = ast.literal_eval(normalize)
+            normalize = _literal_keywords(normalize)
         except (ValueError, SyntaxError) as error:
-            raise ValueError(f"{config}: normalize is not a literal dict of VecNormalize's keywords") from error
-        if not isinstance(normalize, dict):
-            raise ValueError(f"{config}: normalize is not a literal dict of VecNormalize's keywords")
+            raise ValueError(
+                f"{config}: normalize is neither a literal dict nor dict(...) of literals (VecNormalize's keywords)"
+            ) from error
     if isinstance(normalize, dict):
         hyperparams["normalize_kwargs"] = normalize
     elif normalize:
         hyperparams["normalize_kwargs"] = {"norm_obs": normalize, "norm_reward": True}
     return hyperparams, str(stats_path)
+
+
+def _literal_keywords(text: str) -> dict[str, Any]:
+    """
+    ``"{'norm_obs': True}"`` or ``"dict(norm_obs=True)"``, the two ways rl-zoo3's YAML writes keyword
+    arguments as a string, read without evaluating anything but literals.
+
+    :raises ValueError: for anything else
+    """
+    expression = ast.parse(text.strip(), mode="eval").body
+    if isinstance(expression, ast.Call) and isinstance(expression.func, ast.Name) and expression.func.id == "dict":
+        keywords = {keyword.arg: keyword.value for keyword in expression.keywords if keyword.arg is not None}
+        if expression.args or len(keywords) != len(expression.keywords):
+            raise ValueError("dict(...) with positional or ** arguments")
+        return {name: ast.literal_eval(value) for name, value in keywords.items()}
+    value = ast.literal_eval(expression)
+    if not isinstance(value, dict):
+        raise ValueError("not a dict")
+    return value

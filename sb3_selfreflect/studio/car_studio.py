@@ -31,8 +31,8 @@ from envs.car.car_maps import (
     CarMap,
     builtin_map,
     encode_png,
-    load_map,
     parse_map,
+    read_map_file,
 )
 from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
@@ -303,10 +303,11 @@ class CarStudio:
             return encode_png(builtin_map(source))
         path = Path(source).expanduser()
         try:
-            car_map = load_map(path)
+            data = read_map_file(path)
+            car_map = parse_map(data, path.suffix, f"map file {path}")
         except ValueError as error:
             raise StudioError(f"{error} (or name a built-in map: {', '.join(BUILTIN_MAPS)})") from error
-        return path.read_bytes() if path.suffix.lower() == ".png" else encode_png(car_map)
+        return data if path.suffix.lower() == ".png" else encode_png(car_map)
 
     def _check(self, png: bytes) -> CarMap:
         try:

@@ -122,7 +122,7 @@ class CarStudioServer:
                 length = self.headers.get("Content-Length")
                 if length is None:
                     return HTTPStatus.LENGTH_REQUIRED, "the request has no Content-Length"
-                if not length.strip().isdigit():
+                if not (length.strip().isascii() and length.strip().isdigit()):
                     return HTTPStatus.BAD_REQUEST, "the request's Content-Length is not a whole number >= 0"
                 if int(length) > MAX_BODY:
                     return HTTPStatus.REQUEST_ENTITY_TOO_LARGE, f"request of {int(length)} bytes; at most {MAX_BODY}"
@@ -222,7 +222,7 @@ def _text(fields: dict[str, Any], key: str) -> str:
 def _whole_number(fields: dict[str, Any], key: str) -> int:
     """A whole number from the page: a JSON integer or a string of digits (an input's value), nothing else."""
     value = fields.get(key)
-    if isinstance(value, str) and value.strip().isdigit():
+    if isinstance(value, str) and value.strip().isascii() and value.strip().isdigit():
         return int(value.strip())
     if isinstance(value, int) and not isinstance(value, bool):
         return value

@@ -16,13 +16,15 @@ from sb3_selfreflect.vision.features import DeepNRBFeatures
 
 # The paper's threshold: the test never calls home what the paper would not.
 PAPER_THRESHOLD = 0.97
+# Metres from home of the operator's near-miss rings: beyond the 0.4 m a success counts within.
+NEAR_MISS_RADII: tuple[float, ...] = (0.45, 0.55, 0.7)
 _FORMAT = "sb3-selfreflect HomeTest 1"
 
 
 def near_miss_poses(
     home: tuple[float, float, float],
     poster: tuple[float, float],
-    radii: tuple[float, ...] = (0.45, 0.55, 0.7),
+    radii: tuple[float, ...] = NEAR_MISS_RADII,
     bearings: int = 16,
     heading_offsets: tuple[float, ...] = (-20.0, 0.0, 20.0),
 ) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 from envs.actions import exploration_action
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
-from sb3_selfreflect.vision.home_test import HomeTest, near_miss_poses
+from sb3_selfreflect.vision.home_test import NEAR_MISS_RADII, HomeTest, near_miss_poses
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
 
 
@@ -109,12 +109,29 @@ def fit_home_test(world: VisualHomingEnv, fit: FeatureFit, features: DeepNRBFeat
     """
     if fit.near_miss_radii is None:
         return HomeTest()
+    return HomeTest.calibrate(features, near_miss_views(world, tuple(fit.near_miss_radii)))
+
+
+def near_miss_views(world: VisualHomingEnv, radii: tuple[float, ...] = NEAR_MISS_RADII) -> np.ndarray:
+    """:return: the camera views at the near-miss places (:func:`near_miss_poses`) inside no wall"""
     home = world.spec_arena.home
-    poses = near_miss_poses(home, (home[0], world.spec_arena.size / 2), tuple(fit.near_miss_radii))
+    return views_at(world, near_miss_poses(home, (home[0], world.spec_arena.size / 2), radii))[0]
+
+
+def views_at(world: VisualHomingEnv, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """
+    The robot put at each pose in turn, then back where it was.
+
+    :return: the camera views of the poses inside no wall, and those poses
+    """
     saved = world.robot.pose.copy()
-    views = [world.camera() for pose in poses if not world.robot.place(*pose)]  # place(): True when blocked
+    views, kept = [], []
+    for pose in poses:
+        if not world.robot.place(*pose):  # True: it would touch a wall
+            views.append(world.camera())
+            kept.append(pose)
     world.robot.place(*saved)
-    return HomeTest.calibrate(features, np.stack(views))
+    return np.stack(views), np.array(kept)
 
 
 class SimulatedVisualGoalWrapper(VisualGoalWrapper):
