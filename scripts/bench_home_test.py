@@ -12,7 +12,9 @@ that neither fit nor calibrate anything:
    share from which the test says home at once or after at most 3 noise-free actions of the
    learner's own (forward, left, right), and the mean fewest actions.
 
-Each test is compared on the same views: the paper's threshold (0.97) and the calibrated one.
+Each test is compared on the same views: the paper's (DeepNRB >= 0.97 against the goal views),
+the threshold calibrated on the near misses against the goal views, and the shipped test
+(``fit_home_test`` with ``FeatureFit``'s defaults: calibrated against the home views).
 
     python scripts/bench_home_test.py --seeds 5 --json docs/results/home_test.json
 """
@@ -21,6 +23,7 @@ import argparse
 import itertools
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +35,7 @@ import envs  # noqa: F401  (registers VisualHoming-v0)
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HomeTest
-from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, near_miss_views, views_at
+from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_test, views_at
 
 RINGS: tuple[tuple[float, float], ...] = ((0, 0.2), (0.2, 0.4), (0.4, 0.5), (0.5, 0.6), (0.6, 1.0), (1.0, np.inf))
 
@@ -73,9 +76,9 @@ def fewest_actions(
             world.robot.place(*pose)
             for action in actions:
                 world.robot.move(*world.motion.displacement(action))
-            nrb = features.deep_nrb(world.camera())[0]
+            codes = features.codes(world.camera())
             for name, test in tests.items():
-                if found[name] is None and test(nrb):
+                if found[name] is None and test(test.score(features, codes))[0]:
                     found[name] = length
         if all(v is not None for v in found.values()):
             break
@@ -87,23 +90,28 @@ def run_seed(seed: int, per_ring: int, reach_poses: int) -> dict[str, Any]:
     env.reset(seed=seed)
     world = env.unwrapped
     assert isinstance(world, VisualHomingEnv)
-    features = fit_features(world, FeatureFit(), seed)
-    near_views = near_miss_views(world)
-    tests = {"paper 0.97": HomeTest(), "calibrated": HomeTest.calibrate(features, near_views)}
+    fit = FeatureFit()
+    features = fit_features(world, fit, seed)
+    tests = {
+        "paper 0.97": HomeTest(),
+        "calibrated": fit_home_test(world, replace(fit, home_views=None), features),
+        "home views": fit_home_test(world, fit, features),
+    }
     rng = np.random.default_rng(10_000 + seed)
     rings: dict[str, Any] = {}
     for kind, facing in (("random heading", None), ("facing the poster", 30.0)):
         for ring in RINGS:
             poses = held_out_poses(world, rng, per_ring, ring, facing)
-            nrb = features.deep_nrb(views_at(world, poses)[0])
-            rings[f"{kind} {ring[0]}-{ring[1]}"] = {name: int(test(nrb).sum()) for name, test in tests.items()}
+            codes = features.codes(views_at(world, poses)[0])
+            rings[f"{kind} {ring[0]}-{ring[1]}"] = {
+                name: int(test(test.score(features, codes)).sum()) for name, test in tests.items()
+            }
     home_poses = held_out_poses(world, rng, reach_poses, (0.0, 0.3), 30.0)
     reach = [fewest_actions(world, features, tests, pose) for pose in home_poses]
     env.close()
     return dict(
         seed=seed,
         thresholds={name: test.threshold for name, test in tests.items()},
-        near_misses=len(near_views),
         per_ring=per_ring,
         rings=rings,
         reach={name: [r[name] for r in reach] for name in tests},
@@ -134,7 +142,8 @@ def summary(results: list[dict[str, Any]]) -> str:
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=5, help="world seeds 0..N-1")
+    parser.add_argument("--seeds", type=int, default=5, help="how many world seeds")
+    parser.add_argument("--first-seed", type=int, default=0, help="the first world seed")
     parser.add_argument("--per-ring", type=int, default=400, help="held-out views per ring and heading kind")
     parser.add_argument("--reach-poses", type=int, default=60, help="poses near home for the 3-action search")
     parser.add_argument("--json", type=Path, default=None, help="write the per-seed results here")
@@ -146,7 +155,7 @@ def main() -> None:
     torch.set_num_threads(1)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     results = []
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         results.append(run_seed(seed, args.per_ring, args.reach_poses))
         print(f"seed {seed}: thresholds {results[-1]['thresholds']}", flush=True)
     print(summary(results))

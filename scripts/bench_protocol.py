@@ -17,6 +17,7 @@ only the runs that are missing (resume after a crash), and another world or sett
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +29,15 @@ from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
-from sb3_selfreflect.vision.home_test import NEAR_MISS_RADII
+from sb3_selfreflect.vision.home_test import HOME_VIEWS
 from sb3_selfreflect.vision.simulated import FeatureFit
 
+# The first home views (beside home over 60 degrees) and near misses from 0.45 m: the reach of the
+# home test bench, and 12 false stops in 350 protocol episodes.
+FIRST_HOME_VIEWS: dict[str, Any] = dict(
+    near_miss_radii=(0.45, 0.55, 0.7),
+    home_views=(asdict(HOME_VIEWS[0]), asdict(HOME_VIEWS[1]), {**asdict(HOME_VIEWS[2]), "spread": 60.0, "n": 7}),
+)
 VARIANTS: dict[str, dict[str, Any]] = {
     # The protocol's SelfReflectAC: the constructor's defaults (Watkins's Q(λ), accumulating traces)
     # on the paper's reward mix, with reflect and rewind, in the protocol's world (the robot's reflex
@@ -68,7 +75,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # Stage 1: less random exploration from the first episode (the paper's configuration's 0.3).
     "SelfReflectAC, epsilon from 0.3": dict(algo_kwargs=dict(exploration_initial_eps=0.3)),
     # A stricter home test than the paper's 0.97 (false stops pass it 0.4-0.6 m from home).
-    "SelfReflectAC, goal threshold 0.98": dict(reward_kwargs=dict(goal_threshold=0.98)),
+    "SelfReflectAC, goal threshold 0.98": dict(fit=dict(near_miss_radii=None, home_views=None, home_threshold=0.98)),
     # The two that shortened the stages, together, and their ablation.
     "SelfReflectAC, replay, epsilon from 0.3": dict(
         reflection_kwargs=dict(replay_sweeps=3), algo_kwargs=dict(exploration_initial_eps=0.3)
@@ -76,11 +83,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, no reflection, epsilon from 0.3": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
     ),
-    # The home test calibrated on near-miss views 0.45-0.7 m from home (sb3_selfreflect.vision.home_test).
-    "SelfReflectAC, calibrated home test": dict(fit=dict(near_miss_radii=NEAR_MISS_RADII)),
-    "SelfReflectAC, no reflection, calibrated home test": dict(
-        reflection_kwargs=None, fit=dict(near_miss_radii=NEAR_MISS_RADII)
+    # The paper's home test: DeepNRB against the goal views passes 0.97.
+    "SelfReflectAC, paper's home test": dict(fit=dict(near_miss_radii=None, home_views=None)),
+    "SelfReflectAC, no reflection, paper's home test": dict(
+        reflection_kwargs=None, fit=dict(near_miss_radii=None, home_views=None)
     ),
+    # The threshold calibrated on the near-miss views, against the goal views only (no home views).
+    "SelfReflectAC, calibrated home test": dict(fit=dict(home_views=None)),
+    "SelfReflectAC, no reflection, calibrated home test": dict(reflection_kwargs=None, fit=dict(home_views=None)),
+    "SelfReflectAC, first home views": dict(fit=FIRST_HOME_VIEWS),
+    "SelfReflectAC, no reflection, first home views": dict(reflection_kwargs=None, fit=FIRST_HOME_VIEWS),
     "SB3 A2C": dict(algo="a2c", reflection_kwargs=None),
     "SB3 PPO": dict(algo="ppo", reflection_kwargs=None),
 }

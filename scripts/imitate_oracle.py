@@ -8,19 +8,21 @@ Each round runs ``--episodes`` episodes from the start region with the current p
 the oracle), labels every state visited with the oracle's first action from there, and fits a
 multinomial logistic regression (L2) on all the labels so far. The frozen greedy policy of each
 round is evaluated on ``--eval-episodes`` start poses with two stopping rules: the protocol's
-visual goal (DeepNRB >= 0.97, or the home test calibrated on near-miss views with
-``--near-miss-radii``) and the ground truth (within the goal radius), which separates what
-the policy can do from what the home test lets it show. Labels on held-out states (the last
+visual goal (the home test, ``--home-test``: the paper's DeepNRB >= 0.97, the threshold
+calibrated on near-miss views, or that and the home views, the default) and the ground truth
+(within the goal radius), which separates what the policy can do from what the home test lets
+it show. Labels on held-out states (the last
 round's, before they join the training set) measure how far the features tell the oracle's
 action at all.
 
     python scripts/imitate_oracle.py --rounds 6 --episodes 20
     python scripts/imitate_oracle.py --codes --bumps
-    python scripts/imitate_oracle.py --near-miss-radii 0.45 0.55 0.7
+    python scripts/imitate_oracle.py --home-test paper
 """
 
 import argparse
 import sys
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -30,7 +32,14 @@ from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments.imitation import LinearPolicy, rollout
 from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_test
-from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualReward
+from sb3_selfreflect.vision.visual_goal import VisualGoal
+
+# FeatureFit's home-test fields of each --home-test choice.
+HOME_TESTS: dict[str, dict[str, Any]] = {
+    "paper": dict(near_miss_radii=None, home_views=None),
+    "calibrated": dict(home_views=None),
+    "views": {},
+}
 
 
 def parser() -> argparse.ArgumentParser:
@@ -47,11 +56,10 @@ def parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides")
     parser.add_argument(
-        "--near-miss-radii",
-        type=float,
-        nargs="*",
-        default=None,
-        help="metres: calibrate the visual stop's home test on near-miss views at these radii (default: 0.97)",
+        "--home-test",
+        choices=tuple(HOME_TESTS),
+        default="views",
+        help="the visual stop: the paper's DeepNRB >= 0.97, calibrated on near misses, or that on the home views",
     )
     add_goal_view_arguments(parser)
     return parser
@@ -65,12 +73,13 @@ def main() -> None:
     env.reset(seed=0)
     world = env.unwrapped
     assert isinstance(world, VisualHomingEnv)
-    radii = None if args.near_miss_radii is None else tuple(args.near_miss_radii)
-    fit = FeatureFit(**goal_view_layout(args), feature_kwargs={"include_codes": args.codes}, near_miss_radii=radii)
+    fit = FeatureFit(
+        **goal_view_layout(args), feature_kwargs={"include_codes": args.codes}, **HOME_TESTS[args.home_test]
+    )
     features = fit_features(world, fit, seed=0)
     home = fit_home_test(world, fit, features)
-    goal = VisualGoal(features, VisualReward(goal_threshold=home.threshold), observe_bumps=args.bumps)
-    print(f"home test: DeepNRB >= {home.threshold:.4f}", flush=True)
+    goal = VisualGoal(features, observe_bumps=args.bumps, home_test=home)
+    print(f"home test: {home}", flush=True)
     print(f"features: {goal.observation_space.shape[0]} (codes {args.codes}, bump {args.bumps})", flush=True)
     tolerance = None if args.oracle_heading is None else float(np.deg2rad(args.oracle_heading))
 

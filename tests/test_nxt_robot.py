@@ -507,10 +507,15 @@ def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
 
     views = run("goal-views", *common, "--n", "3", "--out", "goal_views.npz")
     assert views.returncode == 0, views.stderr[-1500:]
+    home_views = run("home-views", *common, "--places", "2", "--n", "3", "--out", "home_views.npz", stdin="\n\n")
+    assert home_views.returncode == 0, home_views.stderr[-1500:]
+    assert home_views.stdout.count("home view ") == 2 and "of 31: put the robot" in home_views.stdout
+    assert np.load(tmp_path / "home_views.npz")["images"].shape == (6, 120, 160, 3)
     explore = run("explore", *common, "--steps", "30", "--out", "exploration.npz")
     assert explore.returncode == 0, explore.stderr[-1500:]
     assert np.load(tmp_path / "goal_views.npz")["images"].shape == (3, 120, 160, 3)
     assert np.load(tmp_path / "exploration.npz")["images"].shape == (31, 120, 160, 3)
+    # The robot stands where the exploratory run left it: the near misses are not views of home.
     near = run("near-misses", *common, "--places", "2", "--n", "3", "--out", "near.npz", stdin="\n\n")
     assert near.returncode == 0, near.stderr[-1500:]
     assert near.stdout.count("near miss ") == 2 and np.load(tmp_path / "near.npz")["images"].shape == (6, 120, 160, 3)
@@ -530,17 +535,24 @@ def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
         "near.npz",
     )
     assert lone.returncode == 2 and "go together" in lone.stderr
+    views_alone = run(
+        "fit-features", "--goal-views", "goal_views.npz", "--exploration", "exploration.npz", "--out", "f.npz",
+        "--home-views", "home_views.npz",
+    )  # fmt: skip
+    assert views_alone.returncode == 2 and "--home-views needs --near-misses" in views_alone.stderr
     calibrated = run(
         "fit-features", "--goal-views", "goal_views.npz", "--exploration", "exploration.npz", "--out", "features.npz",
-        "--near-misses", "near.npz", "--home-test", "home_test.json",
+        "--near-misses", "near.npz", "--home-views", "home_views.npz", "--home-test", "home_test.npz",
     )  # fmt: skip
     assert calibrated.returncode == 0, calibrated.stderr[-1500:]
     features = DeepNRBFeatures.load(tmp_path / "features.npz")
-    home = HomeTest.load(tmp_path / "home_test.json")
-    nrb = features.deep_nrb(np.load(tmp_path / "near.npz")["images"])
-    assert home.threshold >= 0.97 and not home(nrb).any()  # none of the operator's near misses is home
+    home = HomeTest.load(tmp_path / "home_test.npz")
+    assert home.views is not None
+    np.testing.assert_array_equal(home.views, features.codes(np.load(tmp_path / "home_views.npz")["images"]))
+    near_views = np.load(tmp_path / "near.npz")["images"]
+    assert home.threshold >= 0.97 and not home.is_home(features, near_views).any()  # no near miss is home
     train = run(
-        "train", *common, "--features", "features.npz", "--home-test", "home_test.json",
+        "train", *common, "--features", "features.npz", "--home-test", "home_test.npz",
         "--episodes", "2", "--max-episode-steps", "4", "--out", "run",
     )  # fmt: skip
     assert train.returncode == 0, train.stderr[-1500:]
@@ -554,7 +566,7 @@ def test_robot_protocol_commands_against_the_twin(twin, tmp_path) -> None:
 
 
 def test_near_miss_views_are_taken_where_the_operator_puts_the_robot(twin, tmp_path) -> None:
-    from sb3_selfreflect.experiments.robot import record_near_misses
+    from sb3_selfreflect.experiments.robot import near_miss_prompts, record_at_places
     from sb3_selfreflect.vision.home_test import near_miss_poses
 
     world = twin.world
@@ -571,7 +583,7 @@ def test_near_miss_views_are_taken_where_the_operator_puts_the_robot(twin, tmp_p
 
     env = robot(twin, tmp_path)
     try:
-        views = record_near_misses(env, len(places), n=1, wait=operator)
+        views = record_at_places(env, near_miss_prompts(len(places)), n=1, wait=operator)
     finally:
         env.close()
     assert len(prompts) == 2 and "near miss 1 of 2" in prompts[0] and "facing the poster" in prompts[0]
@@ -582,3 +594,15 @@ def test_near_miss_views_are_taken_where_the_operator_puts_the_robot(twin, tmp_p
             expected = world.camera()
         assert np.abs(view.astype(int) - expected.astype(int)).mean() < 6
     assert not np.array_equal(views[0], views[1])
+
+
+def test_home_view_prompts_name_each_place_of_the_home_views_once() -> None:
+    from sb3_selfreflect.experiments.robot import home_view_prompts
+    from sb3_selfreflect.vision.home_test import HOME_VIEWS
+
+    prompts = home_view_prompts()
+    places = {place for group in HOME_VIEWS for place in group.places}
+    assert len(prompts) == len(places) == 31  # the finer turns near the wall stand at places of the first set
+    assert prompts[0].startswith("home view 1 of 31: put the robot 0.00 m to the left of home and -0.15 m ahead")
+    assert any("0.20 m to the right of home and 0.10 m ahead of it" in p for p in prompts)
+    assert all(p.endswith("facing the poster") for p in prompts)

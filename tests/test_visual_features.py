@@ -11,6 +11,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 import envs  # noqa: F401  (registers the ids)
 from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.home_test import HomeTest
 from sb3_selfreflect.vision.patch_autoencoder import PatchAutoencoder, sample_patches
 from sb3_selfreflect.vision.simulated import explore
 from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualGoalWrapper, VisualReward
@@ -216,36 +217,42 @@ def test_bad_images_and_settings(model) -> None:
 
 def test_visual_reward_rule() -> None:
     rule = VisualReward(step_reward=0.07, turn_cost=0.02, reactive_cost=0.03, approach_reward=0.02, goal_reward=1.0)
-    assert rule(0.5, 0.4, FORWARD, None, bumped=False) == (pytest.approx(0.07), False)
-    assert rule(0.5, 0.4, TURN_LEFT, FORWARD, bumped=False)[0] == pytest.approx(0.05)
-    assert rule(0.5, 0.4, TURN_LEFT, TURN_RIGHT, bumped=False)[0] == pytest.approx(0.02)  # undoing a turn
-    assert rule(0.5, 0.4, FORWARD, None, bumped=True)[0] == pytest.approx(0.04)
-    assert rule(0.8, 0.7, FORWARD, None, bumped=False)[0] == pytest.approx(0.09)  # approaching
-    assert rule(0.8, 0.9, FORWARD, None, bumped=False)[0] == pytest.approx(0.07)  # receding
-    assert rule(0.98, 0.9, FORWARD, None, bumped=False) == (pytest.approx(1.09), True)
+    assert rule(0.5, 0.4, FORWARD, None, bumped=False, home=False) == pytest.approx(0.07)
+    assert rule(0.5, 0.4, TURN_LEFT, FORWARD, bumped=False, home=False) == pytest.approx(0.05)
+    assert rule(0.5, 0.4, TURN_LEFT, TURN_RIGHT, bumped=False, home=False) == pytest.approx(0.02)  # undoing a turn
+    assert rule(0.5, 0.4, FORWARD, None, bumped=True, home=False) == pytest.approx(0.04)
+    assert rule(0.8, 0.7, FORWARD, None, bumped=False, home=False) == pytest.approx(0.09)  # approaching
+    assert rule(0.8, 0.9, FORWARD, None, bumped=False, home=False) == pytest.approx(0.07)  # receding
+    assert rule(0.98, 0.9, FORWARD, None, bumped=False, home=True) == pytest.approx(1.09)
+    assert rule(0.5, 0.9, FORWARD, None, bumped=False, home=True) == pytest.approx(1.07)  # home is the test's word
     with pytest.raises(ValueError, match="approach_threshold"):
-        VisualReward(approach_threshold=0.99, goal_threshold=0.97)
+        VisualReward(approach_threshold=1.5)
 
 
-def test_visual_reward_with_other_thresholds() -> None:
-    rule = VisualReward(goal_threshold=0.9, approach_threshold=0.5, step_reward=0.07, approach_reward=0.02)
-    assert rule(0.6, 0.55, FORWARD, None, bumped=False) == (pytest.approx(0.09), False)  # approaching above 0.5
-    assert rule(0.45, 0.4, FORWARD, None, bumped=False) == (pytest.approx(0.07), False)  # rising below 0.5
-    assert rule(0.9, 0.85, FORWARD, None, bumped=False) == (pytest.approx(1.09), True)  # home at 0.9, not 0.97
-    assert rule(0.89, 0.85, FORWARD, None, bumped=False)[1] is False
+def test_visual_reward_with_another_approach_threshold() -> None:
+    rule = VisualReward(approach_threshold=0.5, step_reward=0.07, approach_reward=0.02)
+    assert rule(0.6, 0.55, FORWARD, None, bumped=False, home=False) == pytest.approx(0.09)  # approaching above 0.5
+    assert rule(0.45, 0.4, FORWARD, None, bumped=False, home=False) == pytest.approx(0.07)  # rising below 0.5
 
 
-def test_visual_goal_uses_its_own_thresholds(model, exploration) -> None:
+def test_visual_goal_stops_where_its_home_test_says(model, exploration) -> None:
     nrbs = model.deep_nrb(exploration)
     image, nrb = exploration[np.argmin(np.abs(nrbs - 0.6))], float(nrbs[np.argmin(np.abs(nrbs - 0.6))])
-    below = VisualReward(goal_threshold=nrb - 0.01, approach_threshold=0.1)
-    goal = VisualGoal(model, below)
-    assert goal.reset(image)[1]["visual_home"]
+    rule = VisualReward(approach_threshold=0.1)
+    goal = VisualGoal(model, rule, home_test=HomeTest(nrb - 0.01))
+    _, info = goal.reset(image)
+    assert info["visual_home"] and info["home_score"] == pytest.approx(nrb) and info["deep_nrb"] == pytest.approx(nrb)
     _, reward, home, info = goal.step(image, FORWARD, bumped=False)
-    assert home and info["visual_home"] and reward == pytest.approx(below.step_reward + below.goal_reward)
-    goal = VisualGoal(model, VisualReward(goal_threshold=nrb + 0.01, approach_threshold=0.1))
+    assert home and info["visual_home"] and reward == pytest.approx(rule.step_reward + rule.goal_reward)
+    goal = VisualGoal(model, rule, home_test=HomeTest(nrb + 0.01))
     assert not goal.reset(image)[1]["visual_home"]
     assert not goal.step(image, FORWARD, bumped=False)[2]
+    assert VisualGoal(model).home_test == HomeTest()  # the paper's: DeepNRB >= 0.97
+    # A test with its own views of home scores against them, not against the goal views.
+    views = HomeTest(0.99, model.codes(image))
+    goal = VisualGoal(model, rule, home_test=views)
+    _, info = goal.reset(image)
+    assert info["home_score"] == pytest.approx(1.0) and info["visual_home"] and info["deep_nrb"] == pytest.approx(nrb)
 
 
 def test_wrapper_spaces_checkers_and_ground_truth(world, model) -> None:

@@ -16,7 +16,7 @@ GridHoming-v0:
 # (goal views + an exploratory run) into the file below the first time, then reused.
 VisualHoming-v0:
   env_kwargs:  # the registered world is the paper's (and the protocol's)
-    terminate_on_success: false   # the agent decides it is home (DeepNRB >= 0.97)
+    terminate_on_success: false   # the agent decides it is home (the home test, fitted beside the features)
   env_wrapper:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:
         features: logs/visual_homing_features.npz

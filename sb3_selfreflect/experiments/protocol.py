@@ -274,8 +274,8 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
     prepared = time.perf_counter()
 
     shift = SIGMOID_CRITIC_REWARD if config.paper_configuration and config.algo == "selfreflect_ac" else {}
-    reward = {**shift, "goal_threshold": home_test.threshold, **config.reward_kwargs}
-    env = Monitor(VisualGoalWrapper(world, features, reward, config.observe_bumps))
+    reward = {**shift, **config.reward_kwargs}
+    env = Monitor(VisualGoalWrapper(world, features, reward, config.observe_bumps, home_test))
     model = make_model(config, env, features, str(out / "tensorboard"))
     if verbose:
         print(f"[2/3] {config.training_episodes} training episodes, [3/3] cool-down", file=sys.stderr, flush=True)

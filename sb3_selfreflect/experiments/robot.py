@@ -4,15 +4,18 @@ feature model, then training. Each stage saves a file the next one loads.
 
     sb3-selfreflect twin --nxt-port 2727 --camera-port 8000
     sb3-selfreflect robot goal-views --out goal_views.npz  ...
+    sb3-selfreflect robot home-views --out home_views.npz ...
     sb3-selfreflect robot near-misses --places 8 --out near_misses.npz ...
     sb3-selfreflect robot explore --steps 300 --out exploration.npz ...
     sb3-selfreflect robot fit-features --goal-views goal_views.npz --exploration exploration.npz --out features.npz \
-        --near-misses near_misses.npz --home-test home_test.json
-    sb3-selfreflect robot train --features features.npz --home-test home_test.json --episodes 30 --out runs/robot ...
+        --home-views home_views.npz --near-misses near_misses.npz --home-test home_test.npz
+    sb3-selfreflect robot train --features features.npz --home-test home_test.npz --episodes 30 --out runs/robot ...
 
-``near-misses`` asks the operator to put the robot at each of a few places just outside home
-(0.45-0.7 m away, facing the poster) and takes views there as at home; ``fit-features`` then
-calibrates the home test on them (:mod:`sb3_selfreflect.vision.home_test`).
+``home-views`` asks the operator to put the robot at each place of the home test's snapshots
+(:data:`~sb3_selfreflect.vision.home_test.HOME_VIEWS`: in front of home and beside it, facing
+the poster) and turns through views there as at home; ``near-misses`` does the same at a few
+places just outside home (0.4-0.7 m away); ``fit-features`` then calibrates the home test on
+them (:mod:`sb3_selfreflect.vision.home_test`).
 """
 
 import argparse
@@ -32,8 +35,8 @@ from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_a
 from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.features import DeepNRBFeatures
-from sb3_selfreflect.vision.home_test import HomeTest
-from sb3_selfreflect.vision.visual_goal import VisualGoal, VisualReward
+from sb3_selfreflect.vision.home_test import HOME_VIEWS, HomeTest, ViewPlaces
+from sb3_selfreflect.vision.visual_goal import VisualGoal
 
 # A small turn in place, for the goal views (~10° on an NXT base).
 GOAL_VIEW_TURN = ActionSpec(-40, 40, 0.05)
@@ -56,29 +59,46 @@ def record_goal_views(env: NXTRobotVecEnv, n: int = 5, turn: ActionSpec = GOAL_V
     return np.stack(views)
 
 
-def record_near_misses(
-    env: NXTRobotVecEnv, places: int, n: int = 3, wait: Callable[[str], object] = input, settle: float = 0.5
+def record_at_places(
+    env: NXTRobotVecEnv, prompts: list[str], n: int, wait: Callable[[str], object] = input, settle: float = 0.5
 ) -> np.ndarray:
     """
-    The near-miss views of the identification stage: for each of ``places`` places the operator
-    puts the robot just outside home (0.45-0.7 m away, round home, facing the poster), and it
-    takes ``n`` views there as at home (:func:`record_goal_views`).
+    Views at places the operator puts the robot at: for each prompt, the operator puts it there
+    and it takes ``n`` views as at home (:func:`record_goal_views`).
 
+    :param prompts: what to tell the operator for each place
     :param wait: shows the operator what to do and returns when the robot stands there (a prompt
         on the terminal)
     :param settle: seconds to wait after that, so that no frame taken before the robot stood there
         (still on its way from the camera) is kept
-    :return: (places * n, H, W, 3) uint8
+    :return: (len(prompts) * n, H, W, 3) uint8
     """
     views = []
-    for place in range(places):
-        wait(
-            f"near miss {place + 1} of {places}: put the robot 0.45-0.7 m from home, facing the poster "
-            "(each place on another side of home), then press Enter "
-        )
+    for prompt in prompts:
+        wait(prompt + ", then press Enter ")
         time.sleep(settle)
         views.append(record_goal_views(env, n))
     return np.concatenate(views)
+
+
+def near_miss_prompts(places: int) -> list[str]:
+    """:return: the operator's prompts for ``places`` near-miss places just outside home"""
+    return [
+        f"near miss {place + 1} of {places}: put the robot 0.4-0.7 m from home, facing the poster "
+        "(each place on another side of home)"
+        for place in range(places)
+    ]
+
+
+def home_view_prompts(views: tuple[ViewPlaces, ...] = HOME_VIEWS) -> list[str]:
+    """:return: the operator's prompts for the places of the home test's snapshots, each place once"""
+    places = list(dict.fromkeys(place for group in views for place in group.places))
+    return [
+        f"home view {index + 1} of {len(places)}: put the robot {abs(left):.2f} m to the "
+        f"{'left' if left >= 0 else 'right'} of home and {ahead:.2f} m ahead of it (toward the poster), "
+        "facing the poster"
+        for index, (left, ahead) in enumerate(places)
+    ]
 
 
 def record_exploration(env: NXTRobotVecEnv, steps: int, seed: int = 0) -> np.ndarray:
@@ -124,7 +144,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="sb3-selfreflect robot", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     stages = parser.add_subparsers(dest="stage", required=True)
-    for name in ("goal-views", "near-misses", "explore", "train"):
+    for name in ("goal-views", "home-views", "near-misses", "explore", "train"):
         stage = stages.add_parser(name)
         stage.add_argument("--camera-url", required=True, help="e.g. http://raspberrypi.local:8000/stream.mjpg")
         stage.add_argument("--backend", action="append", help="nxt-python backend: usb, bluetooth, socket (repeatable)")
@@ -150,6 +170,10 @@ def _parser() -> argparse.ArgumentParser:
         stage.add_argument("--seed", type=int, default=0)
     stages.choices["goal-views"].add_argument("--n", type=int, default=5, help="number of views")
     stages.choices["goal-views"].add_argument("--out", type=Path, required=True)
+    home = stages.choices["home-views"]
+    home.add_argument("--places", type=int, default=None, help="the first N places of the home views (default: all)")
+    home.add_argument("--n", type=int, default=9, help="views at each place (the small turn: ~80 degrees in all)")
+    home.add_argument("--out", type=Path, required=True)
     near = stages.choices["near-misses"]
     near.add_argument("--places", type=int, default=8, help="places just outside home the operator puts it at")
     near.add_argument("--n", type=int, default=3, help="views at each place")
@@ -169,7 +193,8 @@ def _parser() -> argparse.ArgumentParser:
     fit.add_argument("--exploration", type=Path, required=True)
     fit.add_argument("--out", type=Path, required=True)
     fit.add_argument("--near-misses", type=Path, default=None, help="near-misses' views: calibrate the home test")
-    fit.add_argument("--home-test", type=Path, default=None, help="where to write the calibrated home test (.json)")
+    fit.add_argument("--home-views", type=Path, default=None, help="the home test's views of home (with --near-misses)")
+    fit.add_argument("--home-test", type=Path, default=None, help="where to write the calibrated home test (.npz)")
     fit.add_argument("--seed", type=int, default=0)
     return parser
 
@@ -200,18 +225,21 @@ def main(argv: list[str]) -> None:
     if args.stage == "fit-features":
         if (args.near_misses is None) != (args.home_test is None):
             parser.error("--near-misses and --home-test go together: the views to calibrate on, the file to write")
+        if args.home_views is not None and args.near_misses is None:
+            parser.error("--home-views needs --near-misses: the test's threshold is calibrated on them")
         goal = np.load(args.goal_views)["images"]
         images = np.load(args.exploration)["images"]
         features = DeepNRBFeatures(seed=args.seed).fit(images, goal)
         print(f"feature model: {features.save(args.out)}")
         if args.near_misses is not None:
-            test = HomeTest.calibrate(features, np.load(args.near_misses)["images"])
-            print(f"home test: DeepNRB >= {test.threshold:.4f}: {test.save(args.home_test)}")
+            home_views = None if args.home_views is None else np.load(args.home_views)["images"]
+            test = HomeTest.calibrate(features, np.load(args.near_misses)["images"], home_views)
+            print(f"home test: {test}: {test.save(args.home_test)}")
         return
     if args.stage == "train":
         features = DeepNRBFeatures.load(args.features)
         home = HomeTest.load(args.home_test) if args.home_test is not None else HomeTest()
-        goal = VisualGoal(features, VisualReward(goal_threshold=home.threshold))
+        goal = VisualGoal(features, home_test=home)
         env = _env(args, goal=goal, max_episode_steps=args.max_episode_steps, log_dir=str(args.out / "log"))
         try:
             train_on_robot(
@@ -232,8 +260,10 @@ def main(argv: list[str]) -> None:
     try:
         if args.stage == "goal-views":
             images = record_goal_views(env, args.n)
+        elif args.stage == "home-views":
+            images = record_at_places(env, home_view_prompts()[: args.places], args.n)
         elif args.stage == "near-misses":
-            images = record_near_misses(env, args.places, args.n)
+            images = record_at_places(env, near_miss_prompts(args.places), args.n)
         else:
             images = record_exploration(env, args.steps, args.seed)
     finally:

@@ -202,8 +202,8 @@ class DeepNRBFeatures:
             pooled = functional.adaptive_avg_pool2d(maps, tuple(self.config["pool"]))
         return pooled.flatten(2).numpy()
 
-    def _distances(self, codes: np.ndarray) -> np.ndarray:
-        difference = codes[:, None] - self.goal_codes[None]  # (N, J, F, cells)
+    def _distances(self, codes: np.ndarray, views: np.ndarray | None = None) -> np.ndarray:
+        difference = codes[:, None] - (self.goal_codes if views is None else views)[None]  # (N, J, F, cells)
         if self.config["granularity"] == "filter":
             return np.linalg.norm(difference, axis=3)
         return np.abs(difference)
@@ -212,18 +212,36 @@ class DeepNRBFeatures:
         """:return: φ, (N, J, F) or (N, J, F, cells)"""
         return self._similarities(self.codes(images))
 
-    def _similarities(self, codes: np.ndarray) -> np.ndarray:
+    def _similarities(self, codes: np.ndarray, views: np.ndarray | None = None) -> np.ndarray:
         sigma = self.sigma[:, None] if self.config["granularity"] == "cell" else self.sigma
-        return np.exp(-(self._distances(codes) ** 2) / (2.0 * sigma**2))
+        return np.exp(-(self._distances(codes, views) ** 2) / (2.0 * sigma**2))
+
+    def nrb(self, codes: np.ndarray, views: np.ndarray | None = None) -> np.ndarray:
+        """
+        DeepNRB of :meth:`codes` against some views' codes: max over the views of mean φ.
+
+        :param codes: h(s), (N, n_filters, d1 * d2)
+        :param views: (J, n_filters, d1 * d2) codes of other views of home; ``None``: the goal views
+        :return: (N,) in [0, 1]
+        """
+        self._require_fitted()
+        return self._max_mean(self._similarities(codes, views))
+
+    @staticmethod
+    def _max_mean(phi: np.ndarray) -> np.ndarray:
+        return phi.reshape(len(phi), phi.shape[1], -1).mean(axis=2).max(axis=1)
 
     def features_and_nrb(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """
         :param images: (N, H, W, 3) or (H, W, 3) uint8
         :return: the feature vectors F, (N, n_features) float32 in [0, 1], and DeepNRB, (N,)
         """
-        codes = self.codes(images)
+        return self.from_codes(self.codes(images))
+
+    def from_codes(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:return: :meth:`features_and_nrb` of the images whose :meth:`codes` these are"""
         phi = self._similarities(codes)
-        nrb = phi.reshape(len(phi), phi.shape[1], -1).mean(axis=2).max(axis=1)
+        nrb = self._max_mean(phi)
         parts = [phi.reshape(len(phi), -1)]
         if self.config["include_codes"]:
             parts.append(codes.reshape(len(codes), -1))

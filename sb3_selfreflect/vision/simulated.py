@@ -13,7 +13,15 @@ import numpy as np
 from envs.actions import exploration_action
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
-from sb3_selfreflect.vision.home_test import NEAR_MISS_RADII, HomeTest, near_miss_poses
+from sb3_selfreflect.vision.home_test import (
+    HOME_VIEWS,
+    NEAR_MISS_RADII,
+    PAPER_THRESHOLD,
+    HomeTest,
+    ViewPlaces,
+    home_view_poses,
+    near_miss_poses,
+)
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
 
 
@@ -30,7 +38,14 @@ class FeatureFit:
     :param feature_kwargs: keyword arguments of :class:`DeepNRBFeatures`
     :param near_miss_radii: metres from home of the operator's near-miss rings
         (:func:`~sb3_selfreflect.vision.home_test.near_miss_poses`) that calibrate the home test;
-        ``None``: none, the paper's threshold
+        ``None``: none, the threshold is ``home_threshold``
+    :param home_views: where the home test's own snapshots of home are taken
+        (:func:`~sb3_selfreflect.vision.home_test.home_view_poses`); ``None``: it compares with
+        the goal views, as the paper's DeepNRB does
+    :param home_threshold: the home test's least threshold (the paper's: 0.97)
+
+    ``home_views`` may also hold each :class:`~sb3_selfreflect.vision.home_test.ViewPlaces` as the
+    mapping of its fields (YAML, JSON).
     """
 
     # 9 headings x 6 distances: with 5 x 3, 2 % of the views facing the poster 0.45-0.9 m from home
@@ -41,12 +56,21 @@ class FeatureFit:
     exploration_images: int = 400
     exploration_walk: int = 20
     feature_kwargs: dict[str, Any] = field(default_factory=dict)
-    near_miss_radii: tuple[float, ...] | None = None
+    near_miss_radii: tuple[float, ...] | None = NEAR_MISS_RADII
+    home_views: tuple[ViewPlaces, ...] | None = HOME_VIEWS
+    home_threshold: float = PAPER_THRESHOLD
 
     def __post_init__(self) -> None:
         for name in ("n_goal_views", "exploration_images", "exploration_walk"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 1")
+        if self.home_views is not None:
+            self.home_views = tuple(
+                group
+                if isinstance(group, ViewPlaces)
+                else ViewPlaces(tuple(tuple(place) for place in group["places"]), group["spread"], group["n"])
+                for group in self.home_views
+            )
 
 
 def explore(
@@ -100,16 +124,20 @@ def fit_features(world: VisualHomingEnv, fit: FeatureFit, seed: int = 0) -> Deep
 
 def fit_home_test(world: VisualHomingEnv, fit: FeatureFit, features: DeepNRBFeatures) -> HomeTest:
     """
-    The home test of the identification stage: the paper's threshold, or (``fit.near_miss_radii``)
-    one calibrated on the views of the near-miss places inside no wall.
+    The home test of the identification stage: against the home views (``fit.home_views``) or
+    the goal views, at ``fit.home_threshold`` or calibrated on the views of the near-miss places
+    (``fit.near_miss_radii``), the places inside a wall left out.
 
     :param world: the simulated world
     :param fit: the identification settings
     :param features: the fitted features
     """
+    home, poster = world.spec_arena.home, (world.spec_arena.home[0], world.spec_arena.size / 2)
+    views = None if fit.home_views is None else views_at(world, home_view_poses(home, poster, fit.home_views))[0]
     if fit.near_miss_radii is None:
-        return HomeTest()
-    return HomeTest.calibrate(features, near_miss_views(world, tuple(fit.near_miss_radii)))
+        return HomeTest(fit.home_threshold, None if views is None else features.codes(views))
+    near = near_miss_views(world, tuple(fit.near_miss_radii))
+    return HomeTest.calibrate(features, near, views, floor=fit.home_threshold)
 
 
 def near_miss_views(world: VisualHomingEnv, radii: tuple[float, ...] = NEAR_MISS_RADII) -> np.ndarray:
@@ -137,13 +165,16 @@ def views_at(world: VisualHomingEnv, poses: np.ndarray) -> tuple[np.ndarray, np.
 class SimulatedVisualGoalWrapper(VisualGoalWrapper):
     """
     :class:`VisualGoalWrapper` for a simulated VisualHoming world that loads its feature model
-    from ``features``, or first fits it (:func:`fit_features`) and saves it there. For rl-zoo3 YAML
-    (``env_wrapper``), where nothing else would prepare the file.
+    from ``features`` and its home test from ``home_test``, or first fits them
+    (:func:`fit_features`, :func:`fit_home_test`) and saves them there. For rl-zoo3 YAML
+    (``env_wrapper``), where nothing else would prepare the files.
 
     :param env: a VisualHoming-v0 environment
     :param features: path of the ``.npz`` feature model
     :param reward: keyword arguments of :class:`VisualReward`
     :param seed: seed of the fitting
+    :param home_test: path of the ``.npz`` home test; ``None``: beside the features,
+        ``<features>.home_test.npz``
     :param fit_kwargs: fields of :class:`FeatureFit`
     """
 
@@ -153,14 +184,19 @@ class SimulatedVisualGoalWrapper(VisualGoalWrapper):
         features: str,
         reward: dict[str, float] | None = None,
         seed: int = 0,
+        home_test: str | None = None,
         **fit_kwargs: Any,
     ) -> None:
         path = Path(features)
+        test_path = path.with_suffix(".home_test.npz") if home_test is None else Path(home_test)
         world = env.unwrapped
         if not isinstance(world, VisualHomingEnv):
             raise ValueError(f"SimulatedVisualGoalWrapper needs a VisualHoming-v0 world, got {type(world).__name__}")
+        fit = FeatureFit(**fit_kwargs)
         if not path.exists():
-            model = fit_features(world, FeatureFit(**fit_kwargs), seed)
             path.parent.mkdir(parents=True, exist_ok=True)
-            model.save(path)
-        super().__init__(env, str(path), reward)
+            fit_features(world, fit, seed).save(path)
+        if not test_path.exists():
+            test_path.parent.mkdir(parents=True, exist_ok=True)
+            fit_home_test(world, fit, DeepNRBFeatures.load(path)).save(test_path)
+        super().__init__(env, str(path), reward, home_test=str(test_path))

@@ -1,6 +1,7 @@
 """
-The paper's visual goal: the agent sees DeepNRB features, decides it is home when DeepNRB passes a
-threshold, and is rewarded from what it sees. The core (:class:`VisualGoal`) works on images and
+The paper's visual goal: the agent sees DeepNRB features, decides it is home when the home test
+says so (:mod:`sb3_selfreflect.vision.home_test`; the paper's: DeepNRB passes 0.97), and is
+rewarded from what it sees. The core (:class:`VisualGoal`) works on images and
 actions alone, so a gymnasium wrapper and a VecEnv wrapper for the real robot can share it.
 """
 
@@ -13,6 +14,7 @@ from gymnasium import spaces
 
 from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_selfreflect.vision.features import DeepNRBFeatures
+from sb3_selfreflect.vision.home_test import HomeTest
 
 # The paper's configuration (sigmoid critic) shifts every step's reward by (1 − γ) c with γ = 0.9
 # and c = 0.7, the value of never arriving: inside the critic's range.
@@ -29,9 +31,8 @@ class VisualReward:
     - ``reactive_cost`` for reactive behaviour: bumping into something (when the world reports
       ``info["collided"]``) or a turn that undoes the previous one (dithering);
     - ``approach_reward`` for a step that raises DeepNRB while it is above ``approach_threshold``;
-    - ``goal_reward`` on arriving: DeepNRB ≥ ``goal_threshold``, which ends the episode.
+    - ``goal_reward`` on arriving: when the home test says home, which ends the episode.
 
-    :param goal_threshold: DeepNRB at which the agent is home (the paper: 0.97)
     :param approach_threshold: DeepNRB above which approaching is rewarded
     :param step_reward: reward of every step; a sigmoid critic, which cannot represent negative
         returns, needs it shifted to (1 − γ) c > 0 (:data:`SIGMOID_CRITIC_REWARD`, ``docs/ALGORITHM.md``,
@@ -42,7 +43,6 @@ class VisualReward:
     :param goal_reward: added on arriving
     """
 
-    goal_threshold: float = 0.97
     approach_threshold: float = 0.75
     step_reward: float = -0.01
     turn_cost: float = 0.04
@@ -51,20 +51,18 @@ class VisualReward:
     goal_reward: float = 1.0
 
     def __post_init__(self) -> None:
-        if not 0 < self.approach_threshold <= self.goal_threshold <= 1:
-            raise ValueError(
-                f"need 0 < approach_threshold <= goal_threshold <= 1, got approach_threshold="
-                f"{self.approach_threshold!r}, goal_threshold={self.goal_threshold!r}"
-            )
+        if not 0 < self.approach_threshold <= 1:
+            raise ValueError(f"approach_threshold={self.approach_threshold!r} must lie in (0, 1]")
         for name, value in asdict(self).items():
             if not np.isfinite(value):
                 raise ValueError(f"{name}={value!r} must be finite")
 
     def __call__(
-        self, nrb: float, previous_nrb: float, action: int, previous_action: int | None, bumped: bool
-    ) -> tuple[float, bool]:
+        self, nrb: float, previous_nrb: float, action: int, previous_action: int | None, bumped: bool, home: bool
+    ) -> float:
         """
-        :return: (reward, home)
+        :param home: whether the home test says the robot is home
+        :return: the reward
         """
         turning = action != FORWARD
         undoing = turning and previous_action is not None and {action, previous_action} == {TURN_LEFT, TURN_RIGHT}
@@ -72,10 +70,9 @@ class VisualReward:
         reward -= self.reactive_cost if (bumped or undoing) else 0.0
         if nrb >= self.approach_threshold and nrb > previous_nrb:
             reward += self.approach_reward
-        home = nrb >= self.goal_threshold
         if home:
             reward += self.goal_reward
-        return float(reward), bool(home)
+        return float(reward)
 
 
 class VisualGoal:
@@ -87,14 +84,20 @@ class VisualGoal:
     :param observe_bumps: append one more feature, 1 after a step that bumped into something (a
         touch sensor): a blocked forward step leaves the image unchanged, and without it a greedy
         policy that drives into a wall sees the same observation, and drives into it, for ever
+    :param home_test: decides "home"; ``None``: the paper's (DeepNRB ≥ 0.97)
     """
 
     def __init__(
-        self, features: DeepNRBFeatures, reward: VisualReward | None = None, observe_bumps: bool = False
+        self,
+        features: DeepNRBFeatures,
+        reward: VisualReward | None = None,
+        observe_bumps: bool = False,
+        home_test: HomeTest | None = None,
     ) -> None:
         self.features = features
         self.reward = VisualReward() if reward is None else reward
         self.observe_bumps = observe_bumps
+        self.home_test = HomeTest() if home_test is None else home_test
         size = features.n_features + int(observe_bumps)
         self.observation_space = spaces.Box(0.0, 1.0, (size,), np.float32)
         self._nrb = 0.0
@@ -105,12 +108,17 @@ class VisualGoal:
         :param image: the first camera image of an episode
         :return: (features, info additions)
         """
-        observation, nrb = self.features.features_and_nrb(image)
-        self._nrb, self._action = float(nrb[0]), None
-        return self._observe(observation[0], False), {
-            "deep_nrb": self._nrb,
-            "visual_home": self._nrb >= self.reward.goal_threshold,
-        }
+        observation, score, home = self._see(image)
+        self._action = None
+        return self._observe(observation, False), {"deep_nrb": self._nrb, "home_score": score, "visual_home": home}
+
+    def _see(self, image: np.ndarray) -> tuple[np.ndarray, float, bool]:
+        """:return: the features, the home test's score, whether it says home; DeepNRB in ``_nrb``"""
+        codes = self.features.codes(image)
+        observation, nrb = self.features.from_codes(codes)
+        self._nrb = float(nrb[0])
+        score = self.home_test.score(self.features, codes)
+        return observation[0], float(score[0]), bool(self.home_test(score)[0])
 
     def _observe(self, features: np.ndarray, bumped: bool) -> np.ndarray:
         return np.append(features, np.float32(bumped)) if self.observe_bumps else features
@@ -122,20 +130,22 @@ class VisualGoal:
         :param bumped: whether the robot touched something (False when unknown)
         :return: (features, reward, home, info additions)
         """
-        observation, nrb = self.features.features_and_nrb(image)
-        reward, home = self.reward(float(nrb[0]), self._nrb, int(action), self._action, bumped)
-        self._nrb, self._action = float(nrb[0]), int(action)
-        return self._observe(observation[0], bumped), reward, home, {"deep_nrb": self._nrb, "visual_home": home}
+        previous_nrb = self._nrb
+        observation, score, home = self._see(image)
+        reward = self.reward(self._nrb, previous_nrb, int(action), self._action, bumped, home)
+        self._action = int(action)
+        info = {"deep_nrb": self._nrb, "home_score": score, "visual_home": home}
+        return self._observe(observation, bumped), reward, home, info
 
 
 class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """
     Turn a camera world (image observations, ``Discrete`` forward/left/right actions) into the
-    paper's task: the observation is the DeepNRB feature vector, the episode ends when DeepNRB
-    reaches the goal threshold (the agent *thinks* it is home), the reward is
-    :class:`VisualReward`'s, the last camera image stays in ``last_image``. The world's own
-    ``info`` passes through untouched (``is_success`` of a
-    simulated world is the ground truth: *is* home); ``deep_nrb`` and ``visual_home`` are added.
+    paper's task: the observation is the DeepNRB feature vector, the episode ends when the home
+    test says home (the agent *thinks* it is home), the reward is :class:`VisualReward`'s, the
+    last camera image stays in ``last_image``. The world's own ``info`` passes through untouched
+    (``is_success`` of a simulated world is the ground truth: *is* home); ``deep_nrb``,
+    ``home_score`` (the home test's similarity) and ``visual_home`` are added.
     The world's own termination, if any, still ends the episode: build it with
     ``terminate_on_success=False`` to leave the decision to the agent.
 
@@ -144,6 +154,7 @@ class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :param reward: the reward rule, or the keyword arguments of a :class:`VisualReward`
     :param observe_bumps: append the bump feature (:class:`VisualGoal`) from the world's
         ``info["collided"]``
+    :param home_test: a :class:`HomeTest` or the path of a saved one; ``None``: the paper's
     """
 
     def __init__(
@@ -152,8 +163,11 @@ class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         features: DeepNRBFeatures | str,
         reward: VisualReward | dict[str, float] | None = None,
         observe_bumps: bool = False,
+        home_test: HomeTest | str | None = None,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, features=features, reward=reward, observe_bumps=observe_bumps)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, features=features, reward=reward, observe_bumps=observe_bumps, home_test=home_test
+        )
         super().__init__(env)
         space = env.observation_space
         if not (isinstance(space, spaces.Box) and space.dtype == np.uint8 and space.shape[-1:] == (3,)):
@@ -166,7 +180,8 @@ class VisualGoalWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"the feature model was fitted on {model.image_shape} images, the world gives {space.shape}"
             )
         rule = VisualReward(**reward) if isinstance(reward, dict) else reward
-        self.goal = VisualGoal(model, rule, observe_bumps)
+        test = HomeTest.load(home_test) if isinstance(home_test, str) else home_test
+        self.goal = VisualGoal(model, rule, observe_bumps, test)
         self.observation_space = self.goal.observation_space
         self.last_image: np.ndarray | None = None
 
