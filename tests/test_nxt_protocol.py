@@ -1,9 +1,11 @@
-"""The twin's telegram parser and brick against malformed input (property tests)."""
+"""The twin's telegram parser and brick: malformed input (property tests), and the motor firmware's rules."""
 
 import socket
+import struct
 import time
 
 import gymnasium as gym
+import numpy as np
 import nxt.locator
 import pytest
 from hypothesis import given, settings
@@ -86,3 +88,44 @@ def test_server_drops_a_garbage_client_and_serves_the_next() -> None:
         brick.close()
     finally:
         twin.stop()
+
+
+def set_out_state(brick: TwinBrick, port: int, power: int, regulation: int, tacho_limit: int) -> None:
+    """One SET_OUTPUT_STATE telegram (motor on, brake, regulated), as nxt-python sends it."""
+    run_state = 0x20 if power else 0x00
+    body = struct.pack("<BbBBbBI", port, power, 0x07, regulation, 0, run_state, tacho_limit)
+    assert brick.handle(bytes((0x00, 0x04)) + body)[2] == 0  # status: success
+
+
+@pytest.mark.parametrize("tick", [0.01, 0.04, 0.3])
+def test_a_tachometer_limit_ends_the_motion_on_the_brick_whatever_the_tick(tick: float) -> None:
+    world = gym.make("VisualHoming-v0").unwrapped
+    world.reset(seed=0, options={"pose": (0.0, -0.5, 0.0)})
+    brick = TwinBrick(world, auto_reset=False)
+    for port, power in ((1, -50), (2, 50)):  # a left turn in place, 193 degrees each wheel
+        set_out_state(brick, port, power, regulation=0x01, tacho_limit=193)
+    for _ in range(int(2.0 / tick)):
+        brick.advance(tick)
+    assert [brick.motors[port].tacho_count for port in (1, 2)] == pytest.approx([-193.0, 193.0], abs=1e-6)
+    assert [brick.motors[port].run_state for port in (1, 2)] == [0x00, 0x00], "idle at the limit"
+    spec = world.robot.spec
+    expected = np.deg2rad(2 * 193.0) * spec.wheel_radius / spec.track  # the wheels' arcs over the track
+    assert world.robot.pose[2] == pytest.approx(expected, abs=1e-9)
+    assert world.robot.pose[:2] == pytest.approx([0.0, -0.5], abs=1e-9)
+    world.close()
+
+
+def test_a_synchronised_motor_waits_for_its_partner() -> None:
+    world = gym.make("VisualHoming-v0").unwrapped
+    world.reset(seed=0, options={"pose": (0.0, -0.5, 0.0)})
+    brick = TwinBrick(world, auto_reset=False)
+    set_out_state(brick, 1, 60, regulation=0x02, tacho_limit=300)
+    for _ in range(10):  # the right wheel's command is 0.2 s late
+        brick.advance(0.02)
+    assert world.robot.pose == pytest.approx([0.0, -0.5, 0.0]) and brick.last_powers == (0, 0)
+    set_out_state(brick, 2, 60, regulation=0x02, tacho_limit=300)
+    for _ in range(100):
+        brick.advance(0.02)
+    distance = np.deg2rad(300.0) * world.robot.spec.wheel_radius
+    assert world.robot.pose == pytest.approx([distance, -0.5, 0.0], abs=1e-9), "straight, the limit's length"
+    world.close()

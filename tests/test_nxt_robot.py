@@ -293,7 +293,8 @@ def test_the_reflex_backs_off_and_turns_before_the_next_action(twin, tmp_path) -
     wall_gap = twin.world.spec_arena.size / 2 - twin.world.robot.spec.radius - y
     assert 0.04 < wall_gap < 0.08, "backed off about 5 cm from the wall"
     turned = (heading - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi
-    assert sign * turned == pytest.approx(np.pi / 2, abs=np.deg2rad(15)), "then turned about 90 degrees"
+    # The brick ends each motion on its tachometer limit: 90 degrees whatever the host's latency.
+    assert np.rad2deg(sign * turned) == pytest.approx(90.0, abs=1.0), "then turned 90 degrees"
     since = len(twin.brick.commands)
     _, _, _, info = env.step(np.array([1]))  # the next action starts from there
     assert motions(twin, since) == [(-50, 50), (0, 0)] and not info[0]["collided"]
@@ -442,7 +443,9 @@ def test_ctrl_c_mid_episode_stops_the_motors_and_keeps_the_log(twin, tmp_path) -
     assert motors_stopped(twin)
     got = [(opcode, power) for _, opcode, power in telegrams(twin)]
     last_drive = max(i for i, (opcode, power) in enumerate(got) if opcode == SET_OUT_STATE and power)
-    assert got[last_drive + 1 : last_drive + 3] == [(SET_OUT_STATE, 0)] * 2, "the brake comes first"
+    # The host reads the motors' state while a motion runs; the next motor command is the brake.
+    commands = [(opcode, power) for opcode, power in got[last_drive + 1 :] if opcode == SET_OUT_STATE]
+    assert commands[:2] == [(SET_OUT_STATE, 0)] * 2, "the brake comes first"
     log = read_log(tmp_path / "log")
     assert log[-1]["kind"] == "event" and "KeyboardInterrupt" in log[-1]["error"]
     assert [r["step"] for r in log if r["kind"] == "transition"] == list(range(1, len(transitions(tmp_path)) + 1))

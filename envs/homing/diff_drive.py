@@ -187,7 +187,7 @@ class DiffDriveRobot:
         :param left_power: left motor power, -100 to 100
         :param right_power: right motor power, -100 to 100
         :param duration: seconds
-        :param dt: integration step, seconds
+        :param dt: longest integration step, seconds (the steps divide ``duration`` evenly)
         :return: whether the robot was blocked by contact at some point
         """
         powers = np.clip([left_power, right_power], -100.0, 100.0)
@@ -195,7 +195,9 @@ class DiffDriveRobot:
         r, track = self.spec.wheel_radius, self.spec.track
         speed = r * (omega[0] + omega[1]) / 2
         yaw_rate = r * (omega[1] - omega[0]) / track
-        steps = max(1, round(duration / dt))
+        # Exactly ``duration``: the twin cuts a motion at a tachometer limit between two steps.
+        steps = max(1, int(np.ceil(duration / dt - 1e-9)))
+        dt = duration / steps
         blocked = False
         for _ in range(steps):
             heading = self.pose[2] + yaw_rate * dt / 2

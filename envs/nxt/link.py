@@ -133,25 +133,34 @@ class NXTLink:
 
     # --- commands -------------------------------------------------------------------------------
 
-    def set_powers(self, left: int, right: int, tacho_limit: int = 0) -> None:
+    def set_powers(self, left: int, right: int, tacho_limit: int = 0, synchronized: bool = False) -> None:
         """
-        Run the wheels at these powers (-100 to 100), for ``tacho_limit`` degrees (0: until told).
+        Run the wheels at these powers (-100 to 100), each for ``tacho_limit`` degrees (0: until
+        told): the brick stops a motor on its limit itself, however late the host reads it.
+
+        :param synchronized: the brick's motor synchronisation (turn ratio 0): the two wheels keep
+            the same position, so a straight motion stays straight even when the second command
+            reaches the brick late (each command is its own telegram)
 
         Each command asks for a reply (see the class docstring).
         """
         for port, power in zip(self.ports, (left, right)):
             self.call(
-                f"setting motor {port.name}", partial(self._out_state, port=port, power=power, tacho_limit=tacho_limit)
+                f"setting motor {port.name}",
+                partial(self._out_state, port=port, power=power, tacho_limit=tacho_limit, synchronized=synchronized),
             )
 
     @staticmethod
-    def _out_state(brick: nxt.brick.Brick, port: nxt.motor.Port, power: int, tacho_limit: int) -> None:
+    def _out_state(
+        brick: nxt.brick.Brick, port: nxt.motor.Port, power: int, tacho_limit: int, synchronized: bool
+    ) -> None:
         mode = nxt.motor.Mode.ON | nxt.motor.Mode.BRAKE | nxt.motor.Mode.REGULATED
+        regulation = nxt.motor.RegulationMode.SYNC if synchronized and power else nxt.motor.RegulationMode.SPEED
         tgram = Telegram(Opcode.DIRECT_SET_OUT_STATE, reply_req=True)
         tgram.add_u8(port.value)
         tgram.add_s8(int(power))
         tgram.add_u8(mode.value)
-        tgram.add_u8(nxt.motor.RegulationMode.SPEED.value)
+        tgram.add_u8(regulation.value)
         tgram.add_s8(0)
         tgram.add_u8((nxt.motor.RunState.RUNNING if power else nxt.motor.RunState.IDLE).value)
         tgram.add_u32(int(tacho_limit))
@@ -167,11 +176,19 @@ class NXTLink:
 
     def tacho(self) -> tuple[int, int]:
         """:return: the two wheels' tachometer counts, degrees"""
-        counts = []
+        return self._motor_states()[0]
+
+    def running(self) -> bool:
+        """:return: whether a wheel's motor still runs (one on a tachometer limit goes idle on the brick)"""
+        return self._motor_states()[1]
+
+    def _motor_states(self) -> tuple[tuple[int, int], bool]:
+        counts, running = [], False
         for port in self.ports:
             state = self.call(f"reading motor {port.name}", partial(nxt.brick.Brick.get_output_state, port=port))
             counts.append(int(state[7]))
-        return counts[0], counts[1]
+            running |= state[5] == nxt.motor.RunState.RUNNING
+        return (counts[0], counts[1]), running
 
     def touch_pressed(self) -> bool:
         """:return: whether the touch sensor of ``touch_port`` is pressed (False without one)"""

@@ -31,8 +31,8 @@ class ActionSpec:
 
     :param left: left motor power, -100 to 100
     :param right: right motor power
-    :param seconds: run for this long (robot time), or
-    :param degrees: run until the wheels turned this far (tachometer), if > 0
+    :param seconds: run for this long (robot time, timed by the host: its latency adds to it), or
+    :param degrees: run until each wheel turned this far (the brick's tachometer limit), if > 0
     """
 
     left: int
@@ -41,12 +41,13 @@ class ActionSpec:
     degrees: int = 0
 
 
-# Forward ~0.25 m, turns ~45° on an NXT base with 56 mm wheels and a 12 cm track (the twin's),
-# indexed by the ids of envs.actions.
+# Forward 0.25 m (512 wheel degrees), turns 45° (96 degrees each wheel) on an NXT base with 56 mm
+# wheels and a 12 cm track (the twin's), indexed by the ids of envs.actions. By tachometer: a timed
+# motion grows with the host's latency, a limit is kept by the brick.
 DEFAULT_ACTIONS: tuple[ActionSpec, ...] = (
-    ActionSpec(60, 60, 0.84),  # FORWARD
-    ActionSpec(-50, 50, 0.19),  # TURN_LEFT
-    ActionSpec(50, -50, 0.19),  # TURN_RIGHT
+    ActionSpec(60, 60, degrees=512),  # FORWARD
+    ActionSpec(-50, 50, degrees=96),  # TURN_LEFT
+    ActionSpec(50, -50, degrees=96),  # TURN_RIGHT
 )
 
 
@@ -341,21 +342,23 @@ class NXTRobotVecEnv(VecEnv):
 
     def _drive(self, spec: ActionSpec, watch: bool = False) -> bool:
         """
-        Run the motors for one motion and brake.
+        Run the motors for one motion and brake. A motion in degrees is ended by the brick on its
+        tachometer limit, so its size does not depend on how fast the host polls; the host only
+        waits for the motors to go idle (at most 5 s, robot time). A straight one runs the two
+        motors synchronised.
 
         :param spec: the motion
         :param watch: read the reflex's bump sensor while it runs, and brake at once on a bump
         :return: whether it bumped
         """
-        self.link.set_powers(spec.left, spec.right, spec.degrees)
-        start = np.array(self.link.tacho()) if spec.degrees else None
+        self.link.set_powers(spec.left, spec.right, spec.degrees, synchronized=spec.left == spec.right)
         deadline = time.monotonic() + (5.0 if spec.degrees else spec.seconds) / self.time_scale
         bumped = False
         while True:
             if watch and self._bump_felt():
                 bumped = True
                 break
-            if start is not None and np.abs(np.array(self.link.tacho()) - start).max() >= spec.degrees:
+            if spec.degrees and not self.link.running():
                 break
             remaining = deadline - time.monotonic()
             if remaining <= 0:

@@ -27,6 +27,7 @@ LEFT, RIGHT = 1, 2
 TOUCH, BUMPER = 0, 1
 MODE_MOTORON = 0x01
 RUN_STATE_RUNNING, RUN_STATE_IDLE = 0x20, 0x00
+REGULATION_SYNC = 0x02
 SENSOR_SWITCH, SENSOR_LOWSPEED_9V = 0x01, 0x0B
 _I2C_REGISTERS = {0x00: b"V1.0\0\0\0\0", 0x08: b"LEGO\0\0\0\0", 0x10: b"Sonar\0\0\0", 0x14: b"10E-2m\0"}
 
@@ -47,10 +48,14 @@ class Motor:
     limit_start: float = 0.0
 
     @property
-    def driving(self) -> int:
-        """The power reaching the wheel: 0 unless the motor is on and running."""
-        on = self.mode & MODE_MOTORON and self.run_state == RUN_STATE_RUNNING
-        return self.power if on else 0
+    def running(self) -> bool:
+        """Whether the motor is on and running (it may still wait for its synchronised partner)."""
+        return bool(self.mode & MODE_MOTORON and self.run_state == RUN_STATE_RUNNING)
+
+    @property
+    def degrees_to_limit(self) -> float:
+        """Wheel degrees left before the tachometer limit (inf: none)."""
+        return self.tacho_limit - abs(self.tacho_count - self.limit_start) if self.tacho_limit else float("inf")
 
 
 class TwinBrick:
@@ -232,7 +237,11 @@ class TwinBrick:
         return float(np.clip(ahead, 0.0, 2.55))
 
     def advance(self, seconds: float) -> None:
-        """Drive the simulated wheels for ``seconds`` of simulated time with the motors' powers."""
+        """
+        Drive the simulated wheels for ``seconds`` of simulated time with the motors' powers, as
+        the brick's firmware does: a motor stops on its tachometer limit exactly (the motion is
+        cut there), and two motors in synchronised regulation move only together.
+        """
         # One lock around every PyBullet call: the client is not thread-safe.
         with self.lock:
             now = time.monotonic()
@@ -242,23 +251,46 @@ class TwinBrick:
                 self.touch_pressed, self._reset_due, self._release_due = True, None, now + 0.3
             if self._release_due is not None and now >= self._release_due:
                 self.touch_pressed, self._release_due = False, None
-            left, right = self.motors[LEFT].driving, self.motors[RIGHT].driving
-            if left or right:
-                self.world.robot.drive(left, right, seconds)
-            turned = self.world.robot.tacho - self._last_tacho
-            self._last_tacho = self.world.robot.tacho.copy()
-            for motor, degrees in ((self.motors[LEFT], turned[0]), (self.motors[RIGHT], turned[1])):
-                motor.tacho_count += degrees
-                motor.block_tacho_count += degrees
-                motor.rotation_count += degrees
-                if motor.tacho_limit and abs(motor.tacho_count - motor.limit_start) >= motor.tacho_limit:
-                    motor.power, motor.run_state = 0, RUN_STATE_IDLE
+            wheels = (self.motors[LEFT], self.motors[RIGHT])
+            remaining = seconds
+            while remaining > 1e-9:
+                powers = self._wheel_powers()
+                if not any(powers):
+                    break
+                # Up to the first tachometer limit, so that no wheel turns past its own.
+                speeds = [abs(power) / 100.0 * np.rad2deg(self.world.robot.spec.max_wheel_speed) for power in powers]
+                limits = [motor.degrees_to_limit / speed for motor, speed in zip(wheels, speeds) if speed]
+                chunk = min([remaining, *limits])
+                self.world.robot.drive(*powers, max(chunk, 0.0))
+                turned = self.world.robot.tacho - self._last_tacho
+                self._last_tacho = self.world.robot.tacho.copy()
+                for motor, degrees in zip(wheels, turned):
+                    motor.tacho_count += degrees
+                    motor.block_tacho_count += degrees
+                    motor.rotation_count += degrees
+                    if motor.tacho_limit and motor.degrees_to_limit <= 1e-6:
+                        motor.power, motor.run_state = 0, RUN_STATE_IDLE
+                remaining -= chunk
+
+    def _wheel_powers(self) -> tuple[int, int]:
+        """
+        The powers reaching the two wheels: a running motor's own, but a synchronised one waits
+        for its partner (the firmware keeps the two positions together).
+        """
+        wheels = (self.motors[LEFT], self.motors[RIGHT])
+        synced = [motor.regulation == REGULATION_SYNC for motor in wheels]
+        powers = []
+        for index, motor in enumerate(wheels):
+            partner = wheels[1 - index]
+            waits = synced[index] and not (synced[1 - index] and partner.running)
+            powers.append(motor.power if motor.running and not waits else 0)
+        return powers[0], powers[1]
 
     @property
     def last_powers(self) -> tuple[int, int]:
         """The powers reaching the left and right wheels now."""
         with self.lock:
-            return self.motors[LEFT].driving, self.motors[RIGHT].driving
+            return self._wheel_powers()
 
 
 class DigitalTwin:

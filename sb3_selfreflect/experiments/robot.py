@@ -38,8 +38,8 @@ from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HOME_VIEWS, HomeTest, ViewPlaces
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
-# A small turn in place, for the goal views (~10° on an NXT base).
-GOAL_VIEW_TURN = ActionSpec(-40, 40, 0.05)
+# A small turn in place, for the goal views (~10° on an NXT base: 22 degrees each wheel).
+GOAL_VIEW_TURN = ActionSpec(-40, 40, degrees=22)
 
 
 def record_goal_views(env: NXTRobotVecEnv, n: int = 5, turn: ActionSpec = GOAL_VIEW_TURN) -> np.ndarray:
