@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch as th
 
 from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments import statistics
@@ -99,8 +98,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def run_one(name: str, seed: int, records: str, world: dict[str, Any]) -> dict[str, Any]:
-    """Run one (variant, seed, world) in a worker with one torch thread; its records go to ``records``."""
-    th.set_num_threads(1)
+    """Run one (variant, seed, world) in a worker; its records go to ``records``."""
     settings = dict(VARIANTS[name])
     world = {**world, **settings.pop("world", {})}
     fit = FeatureFit(**settings.pop("fit", {}))

@@ -1,8 +1,10 @@
 """The paper's protocol end to end, shortened: records, stages, figures, TensorBoard, the script."""
 
 import json
+import multiprocessing
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -61,6 +63,37 @@ def test_protocol_writes_records_stages_figures_and_logs(tmp_path, capsys, algo:
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
     table = format_table([EpisodeRecord.from_dict(r) for r in records], result["stages"], result["seconds"])
     assert "stage 3: cool-down" in table and table.count("\n") >= 8
+
+
+def burn(seconds: float) -> None:
+    """A CPU-bound process: the busy machine."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        pass
+
+
+@pytest.mark.slow
+def test_the_same_seed_gives_the_same_records_on_any_threads_and_load(tmp_path) -> None:
+    config = ProtocolConfig(seed=2, **SHORT)
+    runs = []
+    for threads, busy in ((1, 0), (2, 2)):
+        burners = [multiprocessing.Process(target=burn, args=(120.0,), daemon=True) for _ in range(busy)]
+        for burner in burners:
+            burner.start()
+        th.set_num_threads(threads)
+        try:
+            runs.append(run_protocol(config, tmp_path / f"threads{threads}", verbose=False))
+        finally:
+            th.set_num_threads(1)
+            for burner in burners:
+                burner.terminate()
+        assert th.get_num_threads() == 1
+    one, two = (np.load(tmp_path / f"threads{n}" / "features.npz") for n in (1, 2))
+    assert sorted(one.files) == sorted(two.files)
+    for name in one.files:
+        assert np.array_equal(one[name], two[name]), f"features.npz's {name} differs with the threads"
+    assert runs[0]["records"] == runs[1]["records"]
+    assert runs[0]["home_threshold"] == runs[1]["home_threshold"]
 
 
 def test_the_models_decisions_go_on_the_training_records() -> None:
@@ -220,3 +253,23 @@ def test_imitation_policy_minimises_the_regularised_cross_entropy() -> None:
     assert np.abs(gradient).max() < 1e-5
     assert (policy.act(x) == np.argmax(scores, axis=1)).all()
     assert (policy.act(x) == y).mean() > 0.7  # chance: 1/3
+
+
+def test_the_profile_times_each_part_and_puts_the_originals_back(monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    import profile_protocol
+
+    from sb3_selfreflect.selfreflect_ac.traces import EligibilityTrace
+
+    original = EligibilityTrace.reset
+    trace = EligibilityTrace(4, gamma=0.9, trace_lambda=0.8)
+    trace.trace += 1.0
+    totals: dict[str, list[float]] = {label: [0.0, 0] for label, *_ in profile_protocol.PARTS}
+    with profile_protocol.timers(totals):
+        assert EligibilityTrace.reset is not original
+        trace.reset()
+        trace.reset()
+    assert EligibilityTrace.reset is original
+    assert float(trace.trace.abs().sum()) == 0.0, "the timed call still did its work"
+    assert totals["trace resets"][1] == 2 and totals["trace resets"][0] > 0
+    assert all(calls == 0 for label, (_, calls) in totals.items() if label != "trace resets")

@@ -1,1 +1,4 @@
-"""What the algorithm and the experiments share: episode records, step-size schedules, atomic files and checkpoints."""
+"""
+What the algorithm and the experiments share: episode records, step-size schedules, atomic files
+and checkpoints, torch's thread count.
+"""

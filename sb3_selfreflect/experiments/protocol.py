@@ -24,6 +24,7 @@ import envs  # noqa: F401  (registers VisualHoming-v0)
 from envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.common.threads import torch_threads
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
@@ -246,11 +247,14 @@ def cooldown(
     return records
 
 
+@torch_threads(1)
 def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = True) -> dict[str, Any]:
     """
     Run the whole protocol and write its results to ``out_dir``: ``episodes.json`` (per-episode
     records, stage summary, config), ``fig3_steps.png``, ``fig4_parameters.png`` (SelfReflectAC),
-    ``features.npz``, ``model.zip`` and TensorBoard logs under ``tensorboard/``.
+    ``features.npz``, ``model.zip`` and TensorBoard logs under ``tensorboard/``. It runs on one torch
+    thread: the same records whatever the machine's threads and load, the benchmark's and the
+    user's command alike.
 
     :param config: what to run
     :param out_dir: folder for the results (created)

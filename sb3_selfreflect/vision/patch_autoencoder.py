@@ -4,6 +4,8 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_selfreflect.common.threads import torch_threads
+
 
 def sample_patches(images: np.ndarray, n_patches: int, size: int, rng: np.random.Generator) -> np.ndarray:
     """
@@ -62,9 +64,11 @@ class PatchAutoencoder(nn.Module):
         weight = weight.reshape(self.n_hidden, self.patch_size, self.patch_size, self.channels).transpose(0, 3, 1, 2)
         return np.ascontiguousarray(weight), self.encoder.bias.detach().cpu().numpy().copy()
 
+    @torch_threads(1)
     def fit(self, patches: np.ndarray, epochs: int = 1500, learning_rate: float = 0.01, seed: int = 0) -> list[float]:
         """
-        Train on the patches (full batch, Adam, mean squared reconstruction error).
+        Train on the patches (full batch, Adam, mean squared reconstruction error), on one torch
+        thread: the same filters whatever the machine's threads.
 
         :param patches: (N, size²·C) float patches
         :param epochs: gradient steps
