@@ -2,10 +2,12 @@
 The paper's protocol over many seeds, for SelfReflectAC, its ablations and SB3 baselines on the
 same features and the same 30 training episodes. Reports cool-down success (ground truth), SPL
 against the oracle and steps, with median, IQM and 95 % stratified bootstrap confidence intervals,
-paired differences and probabilities of improvement over the other variants (rliable), and
-performance profiles.
+paired differences (cool-down success, training steps) and probabilities of improvement between
+variants (rliable), and performance profiles.
 
     python scripts/bench_protocol.py --seeds 10 --workers 2 --out runs/bench_protocol
+    python scripts/bench_protocol.py --seeds 20 --variants "SelfReflectAC (reflect + rewind)" \
+        "SelfReflectAC, no reflection" --pairs "SelfReflectAC (reflect + rewind)" "SelfReflectAC, no reflection"
     python scripts/bench_protocol.py --seeds 10 --address head-host:6379 --out /shared/bench_protocol
 
 Jobs run on Ray when it is installed (``--address`` joins a cluster), else on a process pool
@@ -82,6 +84,32 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, no reflection, epsilon from 0.3": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
     ),
+    # Stage 1 the paper's way (issue 41): little random exploration from the first episode, the
+    # step cost lowering the value of each action tried.
+    "SelfReflectAC, epsilon from 0.1": dict(algo_kwargs=dict(exploration_initial_eps=0.1)),
+    "SelfReflectAC, no reflection, epsilon from 0.1": dict(
+        reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.1)
+    ),
+    "SelfReflectAC, epsilon 0.05": dict(algo_kwargs=dict(exploration_initial_eps=0.05)),
+    "SelfReflectAC, no reflection, epsilon 0.05": dict(
+        reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.05)
+    ),
+    "SelfReflectAC, replay, epsilon 0.05": dict(
+        reflection_kwargs=dict(replay_sweeps=3), algo_kwargs=dict(exploration_initial_eps=0.05)
+    ),
+    "SelfReflectAC, replay x5, epsilon 0.05": dict(
+        reflection_kwargs=dict(replay_sweeps=5), algo_kwargs=dict(exploration_initial_eps=0.05)
+    ),
+    "SelfReflectAC, replay x1, epsilon 0.05": dict(
+        reflection_kwargs=dict(replay_sweeps=1), algo_kwargs=dict(exploration_initial_eps=0.05)
+    ),
+    # Self-imitation: the good episode's steps learned again towards its own return, where above the value.
+    "SelfReflectAC, self-imitation, epsilon 0.05": dict(
+        reflection_kwargs=dict(replay_sweeps=1, replay_target="return"), algo_kwargs=dict(exploration_initial_eps=0.05)
+    ),
+    "SelfReflectAC, self-imitation x3, epsilon 0.05": dict(
+        reflection_kwargs=dict(replay_sweeps=3, replay_target="return"), algo_kwargs=dict(exploration_initial_eps=0.05)
+    ),
     # The paper's home test: DeepNRB against the goal views passes 0.97.
     "SelfReflectAC, paper's home test": dict(fit=dict(near_miss_radii=None, home_views=None)),
     "SelfReflectAC, no reflection, paper's home test": dict(
@@ -125,6 +153,8 @@ def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
         # The paper: home in 35 of 35 episodes, "a desired orientation" (home in view) in 80 %.
         orientation=float(np.mean([bool(r.end_info["orientation_ok"]) for r in records])),
         stages=[s["mean_steps"] for s in result["stages"]],
+        # How fast it learns: the steps of all its training episodes.
+        train_steps=sum(r.length for r in train),
         # Training and cool-down: episodes that stopped away from home (the home test passed there),
         # and episodes that hit the step cap.
         false_stops=sum(not r.success and r.length < result["config"]["max_episode_steps"] for r in records),
@@ -175,26 +205,31 @@ def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def paired(runs: list[dict[str, Any]]) -> list[str]:
+def paired(runs: list[dict[str, Any]], pairs: list[tuple[str, str]]) -> list[str]:
     """
-    The full method's cool-down success minus each other variant's, seed by seed (same features),
-    and the probability that a run of the full method scores above a run of the other.
+    For each pair (A, B), seed by seed (same world, same features): A's cool-down success minus
+    B's, with the probability that a run of A scores above a run of B, and A's training steps
+    minus B's (below 0: A learns faster).
     """
-    first = next(iter(VARIANTS))
-    full = {r["seed"]: r["cooldown_success"] for r in runs if r["variant"] == first}
+    by_variant: dict[str, dict[int, dict[str, Any]]] = {}
+    for run in runs:
+        by_variant.setdefault(run["variant"], {})[run["seed"]] = run
     lines = []
-    for name in list(VARIANTS)[1:]:
-        other = {r["seed"]: r["cooldown_success"] for r in runs if r["variant"] == name}
-        seeds = sorted(set(full) & set(other))
+    for first, name in pairs:
+        seeds = sorted(set(by_variant.get(first, {})) & set(by_variant.get(name, {})))
         if not seeds:
             continue
-        mine, theirs = np.array([full[seed] for seed in seeds]), np.array([other[seed] for seed in seeds])
-        gain = statistics.paired_difference(mine, theirs)
-        improvement = statistics.probability_of_improvement(mine, theirs)
+        mine, theirs = ([by_variant[v][seed] for seed in seeds] for v in (first, name))
+        success = [np.array([r["cooldown_success"] for r in side]) for side in (mine, theirs)]
+        steps = [np.array([r["train_steps"] for r in side], dtype=float) for side in (mine, theirs)]
+        gain = statistics.paired_difference(*success)
+        improvement = statistics.probability_of_improvement(*success)
+        faster = statistics.paired_difference(*steps)
         lines.append(
-            f"{first} minus {name}: {gain.point:+.2f} [{gain.low:+.2f}, {gain.high:+.2f}] over {len(seeds)} seeds "
-            f"(better on {(mine > theirs).sum()}, worse on {(mine < theirs).sum()}); "
-            f"P(improvement) {improvement}"
+            f"{first} minus {name}, over {len(seeds)} seeds: cool-down success {gain.point:+.2f} "
+            f"[{gain.low:+.2f}, {gain.high:+.2f}] (better on {(success[0] > success[1]).sum()}, worse on "
+            f"{(success[0] < success[1]).sum()}), P(improvement) {improvement}; training steps "
+            f"{faster.point:+.0f} [{faster.low:+.0f}, {faster.high:+.0f}] (ratio {steps[0].sum() / steps[1].sum():.2f})"
         )
     return lines
 
@@ -256,6 +291,13 @@ def parser() -> argparse.ArgumentParser:
         help="a subset of the variants: " + "; ".join(VARIANTS),
     )
     parser.add_argument("--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides: layout=block")
+    parser.add_argument(
+        "--pairs",
+        nargs="*",
+        default=None,
+        metavar="VARIANT",
+        help="variants to compare seed by seed, two at a time: A B [C D ...] (default: the first against each other)",
+    )
     add_sweep_arguments(parser)
     add_result_arguments(parser, "The paper's protocol, 10 seeds: SelfReflectAC beside its ablations and SB3")
     return parser
@@ -263,6 +305,12 @@ def parser() -> argparse.ArgumentParser:
 
 def main() -> None:
     args = parser().parse_args()
+    if args.pairs is None:
+        pairs = [(args.variants[0], name) for name in args.variants[1:]]
+    elif len(args.pairs) % 2 or not set(args.pairs) <= set(VARIANTS):
+        raise SystemExit(f"--pairs needs known variants, two at a time; got {args.pairs}")
+    else:
+        pairs = list(zip(args.pairs[::2], args.pairs[1::2]))
     world = protocol_world(args.world)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     out = args.out.resolve()
@@ -289,7 +337,7 @@ def main() -> None:
     plot(rows, runs, out / "bench_protocol.png")
     table = markdown(rows)
     differences = "\n".join(
-        ["Paired cool-down success differences, mean [95 % CI], and probability of improvement:", "", *paired(runs)]
+        ["Paired differences, mean [95 % CI], and probability of improvement:", "", *paired(runs, pairs)]
     )
     print(f"\n{table}\n\n{differences}")
     publish(args, table, differences)

@@ -273,3 +273,18 @@ def test_the_profile_times_each_part_and_puts_the_originals_back(monkeypatch) ->
     assert float(trace.trace.abs().sum()) == 0.0, "the timed call still did its work"
     assert totals["trace resets"][1] == 2 and totals["trace resets"][0] > 0
     assert all(calls == 0 for label, (_, calls) in totals.items() if label != "trace resets")
+
+
+def test_the_benchmark_pairs_variants_seed_by_seed(monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(ROOT / "scripts"))
+    import bench_protocol
+
+    def run(variant: str, seed: int, success: float, steps: int) -> dict:
+        return dict(variant=variant, seed=seed, cooldown_success=success, train_steps=steps)
+
+    runs = [run("A", s, 1.0, 1000 + 10 * s) for s in range(4)] + [run("B", s, 0.8, 1200 + 10 * s) for s in range(5)]
+    (line,) = bench_protocol.paired(runs, [("A", "B")])
+    # Seeds 0-3 only (B's seed 4 has no partner): every pair 0.2 better and 200 steps faster.
+    assert line.startswith("A minus B, over 4 seeds: cool-down success +0.20 [+0.20, +0.20] (better on 4, worse on 0)")
+    assert "training steps -200 [-200, -200] (ratio 0.84)" in line  # 4060 / 4860
+    assert bench_protocol.paired(runs, [("A", "C")]) == []

@@ -300,6 +300,47 @@ def test_reflect_by_replay_sweeps_the_stored_chain_backwards(sweeps: int) -> Non
     assert model.actor_learning_trace.abs().sum() == 0
 
 
+def imitated(w: np.ndarray, b: np.ndarray, env: Recorded, sweeps: int, gamma: float) -> tuple:
+    """Numpy reference of self-imitation: backward sweeps towards each step's own discounted return,
+    only where the return is above Q(s, a) (the l2-bounded step, α = 1, κ = 2); and how many steps
+    were above and below."""
+    w, b = w.copy(), b.copy()
+    features, rewards = env.unwrapped.features.astype(np.float64), env.unwrapped.rewards
+    returns = np.zeros(len(rewards))
+    following = 0.0
+    for t in reversed(range(len(rewards))):
+        following = rewards[t] + gamma * following
+        returns[t] = following
+    above = below = 0
+    for _ in range(sweeps):
+        for t in reversed(range(len(rewards))):
+            a = env.actions[t]
+            gap = returns[t] - (w[a] @ features[t] + b[a])
+            above, below = above + (gap > 0), below + (gap <= 0)
+            step = 1.0 / max(1.0, 1.0 * 2.0 * (features[t] @ features[t] + 1.0))
+            w[a] += step * max(gap, 0.0) * features[t]
+            b[a] += step * max(gap, 0.0)
+    return w, b, above, below
+
+
+@pytest.mark.parametrize("sweeps", [1, 3])
+def test_self_imitation_learns_the_episodes_return_where_it_is_above_the_value(sweeps: int) -> None:
+    env = Recorded(episode_env())
+    model = linear_model(env)
+    model.record_chain = True
+    model.learn(6)
+    with th.no_grad():  # one action's values above the episode's return: those steps learn nothing
+        model.policy.actor_net[0].bias[env.actions[0]] += 5.0
+    w, b = actor_layer(model)
+    model.reflect(replay_sweeps=sweeps, replay_target="return")
+    *expected, above, below = imitated(w, b, env, sweeps, model.gamma)
+    for got, want in zip(actor_layer(model), expected):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    assert above > 0 and below > 0, "the episode has steps on both sides of its return"
+    with pytest.raises(ValueError, match="replay_target='mc'"):
+        SelfReflectionCallback(replay_sweeps=1, replay_target="mc")
+
+
 def test_a_rewind_can_keep_what_the_bumps_taught() -> None:
     env = Recorded(episode_env(), bumps=(1, 4))
     model = linear_model(env)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_selfreflect.common.episodes import Decision, EpisodeRecord
-from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
+from sb3_selfreflect.selfreflect_ac.selfreflect_ac import REPLAY_TARGETS, SelfReflectAC
 
 DecisionFn = Callable[[EpisodeRecord, Sequence[EpisodeRecord]], Decision]
 
@@ -96,6 +96,8 @@ class SelfReflectionCallback(BaseCallback):
     :param replay_sweeps: how a good episode is learned again (:meth:`SelfReflectAC.reflect`):
         ``0``, the paper's learning traces re-added once (eq. 17); ``N > 0``, N backward sweeps over
         the episode's stored chain of transitions with targets recomputed (the paper's other form)
+    :param replay_target: what a replayed reflection learns towards: ``"td"`` (r + γ V(s')) or
+        ``"return"`` (the episode's return where it is above the value: self-imitation)
     :param rewind_keeps_bumps: after a rewind, learn again the episode's steps that bumped into
         something (:meth:`SelfReflectAC.rewind`)
     :param verbose: 1 prints each decision
@@ -112,12 +114,15 @@ class SelfReflectionCallback(BaseCallback):
         allow_reflect: bool = True,
         allow_rewind: bool = True,
         replay_sweeps: int = 0,
+        replay_target: str = "td",
         rewind_keeps_bumps: bool = False,
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
         if replay_sweeps < 0:
             raise ValueError(f"replay_sweeps={replay_sweeps!r} must be >= 0")
+        if replay_target not in REPLAY_TARGETS:
+            raise ValueError(f"replay_target={replay_target!r} is unknown; expected one of {REPLAY_TARGETS}")
         self.decision_fn: DecisionFn = (
             PaperRule(
                 rewind_after=rewind_after,
@@ -130,6 +135,7 @@ class SelfReflectionCallback(BaseCallback):
         self.allow_reflect = allow_reflect
         self.allow_rewind = allow_rewind
         self.replay_sweeps = replay_sweeps
+        self.replay_target = replay_target
         self.rewind_keeps_bumps = rewind_keeps_bumps
 
     def _init_callback(self) -> None:
@@ -149,7 +155,7 @@ class SelfReflectionCallback(BaseCallback):
         if decision not in ("reflect", "rewind", None):
             raise ValueError(f"the decision function returned {decision!r}; expected 'reflect', 'rewind' or None")
         if decision == "reflect" and self.allow_reflect:
-            self.model.reflect(self.replay_sweeps)
+            self.model.reflect(self.replay_sweeps, self.replay_target)
         elif decision == "rewind" and self.allow_rewind and episode.learned:
             self.model.rewind(self.rewind_keeps_bumps)
         else:

@@ -27,6 +27,10 @@ from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, Tr
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
 
 
+# What a replayed reflection learns towards (SelfReflectAC.reflect).
+REPLAY_TARGETS: tuple[str, ...] = ("td", "return")
+
+
 class Transition(NamedTuple):
     """
     One step of an episode's chain, as it was learned online.
@@ -620,17 +624,24 @@ class SelfReflectAC(BaseAlgorithm):
         """
         return self._decision_pending
 
-    def reflect(self, replay_sweeps: int = 0) -> None:
+    def reflect(self, replay_sweeps: int = 0, replay_target: str = "td") -> None:
         """
         Learn the last episode again. With ``replay_sweeps=0`` by its learning traces (eq. 17):
         w ← ρ w + L_w, θ ← ρ θ + L_θ. Otherwise by the paper's other form, "store the chain of
         vector features and estimated target value functions pairs (Fy_t, VT_t)" and learn them
         again: ``replay_sweeps`` backward sweeps over the episode's transitions (:attr:`record_chain`
-        must have been on), each a one-step TD update of the action taken towards
-        r + γ V(s') with V(s') recomputed from the current parameters, under the same bounded step.
+        must have been on), each an update of the action taken under the same bounded step, towards
+
+        - ``replay_target="td"``: r + γ V(s'), V(s') recomputed from the current parameters;
+        - ``replay_target="return"``: the episode's own discounted return from that step, and only
+          where it is above the current value (self-imitation learning, Oh et al. 2018: the good
+          episode is learned again until the values catch up with it, never pushed past it).
+
         Clears its learning traces.
         """
-        self._decide("reflect", replay_sweeps)
+        if replay_target not in REPLAY_TARGETS:
+            raise ValueError(f"replay_target={replay_target!r} is unknown; expected one of {REPLAY_TARGETS}")
+        self._decide("reflect", replay_sweeps, replay_target=replay_target)
 
     def rewind(self, keep_bumps: bool = False) -> None:
         """
@@ -641,20 +652,36 @@ class SelfReflectAC(BaseAlgorithm):
         """
         self._decide("rewind", int(keep_bumps), bumps_only=True)
 
-    def _replay(self, sweeps: int, bumps_only: bool) -> None:
-        """``sweeps`` backward sweeps of one-step TD updates over the episode's chain (or its bumps)."""
+    def _replay(self, sweeps: int, bumps_only: bool, target: str = "td") -> None:
+        """``sweeps`` backward sweeps over the episode's chain (or its bumps), towards ``target`` (:meth:`reflect`)."""
         steps = [t for t in self._chain if t.bumped] if bumps_only else self._chain
         groups = (self._critic_flat, self._actor_flat)
         step_sizes = self._step_sizes()
-        for _ in range(sweeps):
+        returns: list[float] = []
+        if target == "return":
+            # From the end back; a chain cut before a terminal state bootstraps where it was cut.
+            following = 0.0 if not steps or steps[-1].next_obs is None else self._value(steps[-1].next_obs)
             for step in reversed(steps):
+                following = step.reward + self.gamma * following
+                returns.append(following)
+        for _ in range(sweeps):
+            for index, step in enumerate(reversed(steps)):
                 value, *gradients = self._value_and_gradients(self.policy.q_values(step.obs), step.action)
-                td_error = step.reward + self.gamma * self._value(step.next_obs) - value
+                if target == "return":
+                    error = max(returns[index] - value, 0.0)
+                else:
+                    error = step.reward + self.gamma * self._value(step.next_obs) - value
                 for params, gradient, alpha in zip(groups, gradients, step_sizes):
                     if len(params):
-                        params += (self._bounded(alpha, gradient, gradient) * td_error) * gradient
+                        params += (self._bounded(alpha, gradient, gradient) * error) * gradient
 
-    def _decide(self, decision: Literal["reflect", "rewind"], replay_sweeps: int = 0, bumps_only: bool = False) -> None:
+    def _decide(
+        self,
+        decision: Literal["reflect", "rewind"],
+        replay_sweeps: int = 0,
+        bumps_only: bool = False,
+        replay_target: str = "td",
+    ) -> None:
         if not self._decision_pending:
             raise RuntimeError(
                 f"cannot {decision}: no finished learning episode is waiting for a decision "
@@ -677,7 +704,7 @@ class SelfReflectAC(BaseAlgorithm):
                 elif not replay_sweeps:
                     params.copy_(self.rho * params + learning_trace)
                 learning_trace.zero_()
-        self._replay(replay_sweeps, bumps_only)
+        self._replay(replay_sweeps, bumps_only, replay_target)
         self._chain = []
         if decision == "reflect":
             self.n_reflected += 1
