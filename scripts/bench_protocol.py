@@ -27,7 +27,7 @@ import numpy as np
 
 from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments import statistics
-from sb3_selfreflect.experiments.protocol import ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect.experiments.protocol import REFLECTION_PRESET, ProtocolConfig, protocol_world, run_protocol
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
 from sb3_selfreflect.vision.home_test import HOME_VIEWS
@@ -39,10 +39,18 @@ FIRST_HOME_VIEWS: dict[str, Any] = dict(
     near_miss_radii=(0.45, 0.55, 0.7),
     home_views=(asdict(HOME_VIEWS[0]), asdict(HOME_VIEWS[1]), {**asdict(HOME_VIEWS[2]), "spread": 60.0, "n": 7}),
 )
+
+
+def reflection(**changes: Any) -> dict[str, Any]:
+    """The protocol's reflection (:data:`REFLECTION_PRESET`) with ``changes``."""
+    return {**REFLECTION_PRESET, **changes}
+
+
 VARIANTS: dict[str, dict[str, Any]] = {
     # The protocol's SelfReflectAC: the constructor's defaults (Watkins's Q(λ), accumulating traces)
-    # on the paper's reward mix, with reflect and rewind, in the protocol's world (the robot's reflex
-    # on). A variant's "world" entry overrides the world's keywords.
+    # on the paper's reward mix, ε 0.05 from the start, reflecting by replay and rewinding
+    # (REFLECTION_PRESET), in the protocol's world (the robot's reflex on). A variant's "world"
+    # entry overrides the world's keywords; the rows of the results page name the commit they ran at.
     "SelfReflectAC (reflect + rewind)": {},
     "SelfReflectAC, no reflection": dict(reflection_kwargs=None),
     # The world without the robot's reactive behaviour: a bump is only penalised.
@@ -50,66 +58,55 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # The reflex's side rules beside the default coin.
     "SelfReflectAC, reflex turns away": dict(world=dict(reflex=dict(side="away"))),
     "SelfReflectAC, reflex turns to the freer side": dict(world=dict(reflex=dict(side="freer"))),
-    "SelfReflectAC, reflect only": dict(reflection_kwargs=dict(allow_rewind=False)),
-    "SelfReflectAC, rewind only": dict(reflection_kwargs=dict(allow_reflect=False)),
+    "SelfReflectAC, reflect only": dict(reflection_kwargs=reflection(allow_rewind=False)),
+    "SelfReflectAC, rewind only": dict(reflection_kwargs=reflection(allow_reflect=False)),
     # The defaults' traces accumulate; the paper's are conjugate.
     "SelfReflectAC, conjugate traces": dict(algo_kwargs=dict(trace_mode="conjugate")),
     # The paper's stage 1 without reflection (episodes 1-9).
-    "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=dict(reflect_after=9)),
+    "SelfReflectAC, no reflection before episode 10": dict(reflection_kwargs=reflection(reflect_after=9)),
     # The pooled maps h_f(s) beside the similarities in the feature vector.
     "SelfReflectAC, pooled codes": dict(fit=dict(feature_kwargs=dict(include_codes=True))),
     # The first home test: 5 goal views over +-15 deg at 3 distances (15; the default 54).
     "SelfReflectAC, 15 goal views": dict(fit=dict(n_goal_views=5, goal_view_distances=(-0.1, 0.0, 0.15))),
     # A touch sensor: a bump bit after the features.
     "SelfReflectAC, bump feature": dict(observe_bumps=True),
-    # The paper's configuration (sigmoid units and critic, conjugate traces) on the shifted reward.
-    "SelfReflectAC, paper configuration": dict(paper_configuration=True),
+    # The paper's configuration (sigmoid units and critic, conjugate traces, ε from 0.3) on the
+    # shifted reward, reflecting as the paper does (eq. 17).
+    "SelfReflectAC, paper configuration": dict(paper_configuration=True, reflection_kwargs={}),
     # The paper's layers: the actor reads the features directly (no hidden layers), the class
     # scripts/imitate_oracle.py shows can get home.
     "SelfReflectAC, linear actor": dict(algo_kwargs=dict(policy_kwargs=dict(net_arch=[]))),
     # Learning aside, the policy class can get home (scripts/imitate_oracle.py): is 30 episodes the limit?
     "SelfReflectAC, 150 training episodes": dict(training_episodes=150),
-    # Reflection by replaying the good episode's chain of transitions (3 backward sweeps), the
-    # paper's other form, and with it a rewind that keeps what the bumps taught.
-    "SelfReflectAC, reflect by replay": dict(reflection_kwargs=dict(replay_sweeps=3)),
-    "SelfReflectAC, replay, rewind keeps bumps": dict(reflection_kwargs=dict(replay_sweeps=3, rewind_keeps_bumps=True)),
-    # Stage 1: less random exploration from the first episode (the paper's configuration's 0.3).
-    "SelfReflectAC, epsilon from 0.3": dict(algo_kwargs=dict(exploration_initial_eps=0.3)),
-    # A stricter home test than the paper's 0.97 (false stops pass it 0.4-0.6 m from home).
-    "SelfReflectAC, goal threshold 0.98": dict(fit=dict(near_miss_radii=None, home_views=None, home_threshold=0.98)),
-    # The two that shortened the stages, together, and their ablation.
-    "SelfReflectAC, replay, epsilon from 0.3": dict(
-        reflection_kwargs=dict(replay_sweeps=3), algo_kwargs=dict(exploration_initial_eps=0.3)
+    # How a good episode is learned again: the paper's eq. 17 (its learning traces re-added, the
+    # protocol's default before issue 41), replay with 1 or 5 sweeps (the default 3), self-imitation
+    # (towards the episode's own return, where above the value); and a rewind that keeps what the
+    # bumps taught.
+    "SelfReflectAC, paper's reflection": dict(reflection_kwargs={}),
+    "SelfReflectAC, replay x1": dict(reflection_kwargs=reflection(replay_sweeps=1)),
+    "SelfReflectAC, replay x5": dict(reflection_kwargs=reflection(replay_sweeps=5)),
+    "SelfReflectAC, self-imitation": dict(reflection_kwargs=reflection(replay_sweeps=1, replay_target="return")),
+    "SelfReflectAC, self-imitation x3": dict(reflection_kwargs=reflection(replay_target="return")),
+    "SelfReflectAC, replay, rewind keeps bumps": dict(reflection_kwargs=reflection(rewind_keeps_bumps=True)),
+    # Stage 1: ε falling from 1.0, 0.3 or 0.1 over the 30 training episodes instead of 0.05 from the
+    # start (1.0 with the paper's reflection: the protocol's default before issue 41).
+    "SelfReflectAC, epsilon from 1.0": dict(algo_kwargs=dict(exploration_initial_eps=1.0)),
+    "SelfReflectAC, no reflection, epsilon from 1.0": dict(
+        reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=1.0)
     ),
+    "SelfReflectAC, paper's reflection, epsilon from 1.0": dict(
+        reflection_kwargs={}, algo_kwargs=dict(exploration_initial_eps=1.0)
+    ),
+    "SelfReflectAC, epsilon from 0.3": dict(algo_kwargs=dict(exploration_initial_eps=0.3)),
     "SelfReflectAC, no reflection, epsilon from 0.3": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
     ),
-    # Stage 1 the paper's way (issue 41): little random exploration from the first episode, the
-    # step cost lowering the value of each action tried.
     "SelfReflectAC, epsilon from 0.1": dict(algo_kwargs=dict(exploration_initial_eps=0.1)),
     "SelfReflectAC, no reflection, epsilon from 0.1": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.1)
     ),
-    "SelfReflectAC, epsilon 0.05": dict(algo_kwargs=dict(exploration_initial_eps=0.05)),
-    "SelfReflectAC, no reflection, epsilon 0.05": dict(
-        reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.05)
-    ),
-    "SelfReflectAC, replay, epsilon 0.05": dict(
-        reflection_kwargs=dict(replay_sweeps=3), algo_kwargs=dict(exploration_initial_eps=0.05)
-    ),
-    "SelfReflectAC, replay x5, epsilon 0.05": dict(
-        reflection_kwargs=dict(replay_sweeps=5), algo_kwargs=dict(exploration_initial_eps=0.05)
-    ),
-    "SelfReflectAC, replay x1, epsilon 0.05": dict(
-        reflection_kwargs=dict(replay_sweeps=1), algo_kwargs=dict(exploration_initial_eps=0.05)
-    ),
-    # Self-imitation: the good episode's steps learned again towards its own return, where above the value.
-    "SelfReflectAC, self-imitation, epsilon 0.05": dict(
-        reflection_kwargs=dict(replay_sweeps=1, replay_target="return"), algo_kwargs=dict(exploration_initial_eps=0.05)
-    ),
-    "SelfReflectAC, self-imitation x3, epsilon 0.05": dict(
-        reflection_kwargs=dict(replay_sweeps=3, replay_target="return"), algo_kwargs=dict(exploration_initial_eps=0.05)
-    ),
+    # A stricter home test than the paper's 0.97 (false stops pass it 0.4-0.6 m from home).
+    "SelfReflectAC, goal threshold 0.98": dict(fit=dict(near_miss_radii=None, home_views=None, home_threshold=0.98)),
     # The paper's home test: DeepNRB against the goal views passes 0.97.
     "SelfReflectAC, paper's home test": dict(fit=dict(near_miss_radii=None, home_views=None)),
     "SelfReflectAC, no reflection, paper's home test": dict(
@@ -125,14 +122,19 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-def run_one(name: str, seed: int, records: str, world: dict[str, Any]) -> dict[str, Any]:
-    """Run one (variant, seed, world) in a worker; its records go to ``records``."""
+def variant_config(name: str, seed: int, world: dict[str, Any]) -> ProtocolConfig:
+    """The protocol run of variant ``name``: its settings over the protocol's defaults, on ``world``."""
     settings = dict(VARIANTS[name])
     world = {**world, **settings.pop("world", {})}
     fit = FeatureFit(**settings.pop("fit", {}))
-    config = ProtocolConfig(seed=seed, env_kwargs=world, fit=fit, **settings)
+    return ProtocolConfig(seed=seed, env_kwargs=world, fit=fit, **settings)
+
+
+def run_one(name: str, seed: int, records: str, world: dict[str, Any]) -> dict[str, Any]:
+    """Run one (variant, seed, world) in a worker; its records go to ``records``."""
+    config = variant_config(name, seed, world)
     result = run_protocol(config, records, False)
-    return dict(measures(name, seed, result), world=world)
+    return dict(measures(name, seed, result), world=config.env_kwargs)
 
 
 def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
@@ -163,6 +165,16 @@ def measures(name: str, seed: int, result: dict[str, Any]) -> dict[str, Any]:
         home_threshold=result.get("home_threshold"),
         seconds=result["seconds"]["total"],
     )
+
+
+def load_run(job: Job) -> dict[str, Any]:
+    """
+    A finished job's figures, from its records rather than its stored result: a result written by
+    an earlier version of this script (fewer measures) still counts in full.
+    """
+    name, seed = job.kwargs["name"], job.kwargs["seed"]
+    result = json.loads((Path(job.kwargs["records"]) / "episodes.json").read_text())
+    return dict(measures(name, seed, result), world=variant_config(name, seed, job.kwargs["world"]).env_kwargs)
 
 
 def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -316,8 +328,11 @@ def main() -> None:
     out = args.out.resolve()
     jobs = []
     for name in args.variants:
-        # Keyed by the world and the variant's settings: another world or setting is a new run.
-        folder = f"{slug(name)}_{digest([world, VARIANTS[name]])}"
+        # Keyed by the whole configuration the variant runs (its settings over the protocol's and
+        # the feature fit's defaults, and the world): a changed default is a new run, not a stale one.
+        settings = asdict(variant_config(name, 0, world))
+        del settings["seed"]
+        folder = f"{slug(name)}_{digest(settings)}"
         for seed in range(args.seeds):
             records = str(out / "records" / folder / f"seed_{seed}")
             jobs.append(Job(f"{folder}/seed_{seed}", dict(name=name, seed=seed, records=records, world=world)))
@@ -331,7 +346,7 @@ def main() -> None:
         )
 
     sweep = run_sweep(run_one, jobs, out / "jobs", args.workers, args.backend, args.address, on_result=show)
-    runs = [sweep.results[job.key] for job in jobs if job.key in sweep.results]
+    runs = [load_run(job) for job in jobs if job.key in sweep.results]
     rows = summarise(runs)
     (out / "summary.json").write_text(json.dumps(dict(runs=runs, rows=rows), indent=2))
     plot(rows, runs, out / "bench_protocol.png")

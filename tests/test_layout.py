@@ -13,7 +13,7 @@ from sb3_contrib import RecurrentPPO
 from stable_baselines3 import A2C
 
 from sb3_selfreflect import SelfReflectAC
-from sb3_selfreflect.experiments.protocol import SELFREFLECT_PRESET, ProtocolConfig
+from sb3_selfreflect.experiments.protocol import REFLECTION_PRESET, SELFREFLECT_PRESET, ProtocolConfig
 from sb3_selfreflect.experiments.zoo import ZOO_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,6 +99,12 @@ def test_the_visual_homing_yaml_entry_is_the_protocols_selfreflect_ac() -> None:
     entry = yaml.safe_load((ROOT / "zoo_configs" / "selfreflect_ac.yml").read_text())["VisualHoming-v0"]
     hyperparameters = {k: v for k, v in entry.items() if k not in ZOO_KEYS}
     assert hyperparameters == {**SELFREFLECT_PRESET, "exploration_episodes": ProtocolConfig().training_episodes}
+    (reflection,) = [
+        c for c in entry["callback"] if isinstance(c, dict) and "sb3_selfreflect.SelfReflectionCallback" in c
+    ]
+    assert (
+        reflection["sb3_selfreflect.SelfReflectionCallback"] == REFLECTION_PRESET == ProtocolConfig().reflection_kwargs
+    )
 
 
 @pytest.mark.parametrize("script", sorted((ROOT / "scripts").glob("*.py")), ids=lambda path: path.name)

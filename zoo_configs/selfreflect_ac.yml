@@ -21,12 +21,14 @@ VisualHoming-v0:
     - sb3_selfreflect.vision.simulated.SimulatedVisualGoalWrapper:
         features: logs/visual_homing_features.npz
   callback:
-    - sb3_selfreflect.SelfReflectionCallback
+    - sb3_selfreflect.SelfReflectionCallback:  # the protocol's reflection (REFLECTION_PRESET)
+        replay_sweeps: 3
     - sb3_selfreflect.selfreflect_ac.monitoring.PaperFiguresCallback:
         every: 5
   n_timesteps: 15000
   policy: BlendedPolicy
-  # The protocol's SelfReflectAC: the constructor's defaults on the paper's reward mix, ε annealed
-  # over the 30 training episodes (sb3-selfreflect paper --paper-configuration runs the paper's).
+  # The protocol's SelfReflectAC: the constructor's defaults on the paper's reward mix, ε 0.05 from
+  # the first episode (sb3-selfreflect paper --paper-configuration runs the paper's).
   exploration_episodes: 30
+  exploration_initial_eps: 0.05
   success_key: null               # success = ended by the visual goal, not the simulator's ground truth

@@ -34,8 +34,16 @@ from sb3_selfreflect.vision.visual_goal import SIGMOID_CRITIC_REWARD, VisualGoal
 ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 
 # Where the protocol's SelfReflectAC differs from its configuration: success is what the agent sees
-# (the visual goal ended the episode), not the simulator's ground truth.
-SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None)
+# (the visual goal ended the episode), not the simulator's ground truth; and stage 1 the paper's
+# way, ε = 0.05 from the first episode (the step cost explores): 1,784 training steps against
+# ~5,000 with ε falling from 1.0, the same cool-down, 3 episodes at the cap in 700 against 25 in
+# 350 (20 seeds, docs/RESULTS.md, issue 41).
+SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None, exploration_initial_eps=0.05)
+# How the protocol's SelfReflectAC reflects (SelfReflectionCallback): a good episode learned again
+# by 3 backward sweeps of TD updates. At ε = 0.05 the paper's form (eq. 17, the traces re-added)
+# took 1.27x the training steps of this one over 10 paired seeds, and stopped outside home 7 times
+# in 350 episodes against 5 in 700 (docs/RESULTS.md, issue 41).
+REFLECTION_PRESET: dict[str, Any] = dict(replay_sweeps=3)
 # The ground truth each episode record keeps from the world's last info.
 GROUND_TRUTH_KEYS: tuple[str, ...] = (
     "visual_home",
@@ -115,8 +123,8 @@ class ProtocolConfig:
     :param actor_step: in the paper's configuration, SelfReflectAC's ``actor_learning_rate`` is
         ``actor_step`` / mean ‖F‖² of the exploration images (unless ``algo_kwargs`` sets it): the
         same effective step as ``actor_learning_rate=50`` on one-hot features
-    :param reflection_kwargs: keyword arguments of :class:`SelfReflectionCallback`; ``None``: no
-        reflection (the ablation)
+    :param reflection_kwargs: keyword arguments of :class:`SelfReflectionCallback` (default:
+        :data:`REFLECTION_PRESET`; ``{}``: the paper's eq. 17); ``None``: no reflection (the ablation)
     :param training_episodes: the paper: 30
     :param cooldown_episodes: the paper: 5
     :param max_episode_steps: the paper: 500
@@ -131,7 +139,7 @@ class ProtocolConfig:
     algo_kwargs: dict[str, Any] = field(default_factory=dict)
     paper_configuration: bool = False
     actor_step: float = 50.0
-    reflection_kwargs: dict[str, Any] | None = field(default_factory=dict)
+    reflection_kwargs: dict[str, Any] | None = field(default_factory=lambda: dict(REFLECTION_PRESET))
     training_episodes: int = 30
     cooldown_episodes: int = 5
     max_episode_steps: int = 500
@@ -222,10 +230,11 @@ def make_model(
     common: dict[str, Any] = dict(seed=config.seed, tensorboard_log=tensorboard_log, verbose=0)
     if config.algo == "selfreflect_ac":
         kwargs = protocol_hyperparameters(config.training_episodes)
-        if config.paper_configuration:
-            kwargs = paper_hyperparameters(
-                **kwargs, actor_learning_rate=actor_learning_rate(features, config.actor_step)
-            )
+        if config.paper_configuration:  # the paper's settings over the preset (its ε starts at 0.3)
+            kwargs = {
+                **kwargs,
+                **paper_hyperparameters(actor_learning_rate=actor_learning_rate(features, config.actor_step)),
+            }
         return SelfReflectAC("BlendedPolicy", env, **common, **{**kwargs, **config.algo_kwargs})
     algorithm = {"a2c": A2C, "ppo": PPO}[config.algo]
     return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)

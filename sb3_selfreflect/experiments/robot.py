@@ -32,7 +32,7 @@ from envs.homing.reflex import Reflex
 from envs.nxt.link import NXTLink
 from envs.nxt.robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
-from sb3_selfreflect.experiments.protocol import protocol_hyperparameters
+from sb3_selfreflect.experiments.protocol import REFLECTION_PRESET, protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HOME_VIEWS, HomeTest, ViewPlaces
@@ -129,7 +129,7 @@ def train_on_robot(env: NXTRobotVecEnv, episodes: int, out: Path, seed: int = 0,
         **hyperparameters,
     )
     callbacks = [
-        SelfReflectionCallback(),
+        SelfReflectionCallback(**REFLECTION_PRESET),
         StopTrainingOnMaxEpisodes(episodes),
         AtomicCheckpointCallback(out / "model.zip"),
     ]
