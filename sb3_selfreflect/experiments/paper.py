@@ -13,7 +13,13 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from sb3_selfreflect.experiments.protocol import ALGORITHMS, ProtocolConfig, protocol_world, run_protocol
+from sb3_selfreflect.experiments.protocol import (
+    ALGORITHMS,
+    REFLECTION_PRESET,
+    ProtocolConfig,
+    protocol_world,
+    run_protocol,
+)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -38,7 +44,10 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str]) -> None:
     """Run one seed of the protocol and say where its files are."""
     args = parser().parse_args(argv)
-    reflection: dict[str, Any] | None = None if args.no_reflection or args.algo != "selfreflect_ac" else {}
+    # The protocol's reflection; the paper's configuration reflects as the paper does (eq. 17).
+    reflection: dict[str, Any] | None = dict(REFLECTION_PRESET) if not args.paper_configuration else {}
+    if args.no_reflection or args.algo != "selfreflect_ac":
+        reflection = None
     world = protocol_world(args.world)
     config = ProtocolConfig(
         seed=args.seed,
