@@ -41,8 +41,8 @@ ALGORITHMS: tuple[str, ...] = ("selfreflect_ac", "a2c", "ppo")
 SELFREFLECT_PRESET: dict[str, Any] = dict(success_key=None, exploration_initial_eps=0.05)
 # How the protocol's SelfReflectAC reflects (SelfReflectionCallback): a good episode learned again
 # by 3 backward sweeps of TD updates. At ε = 0.05 the paper's form (eq. 17, the traces re-added)
-# took 1.27x the training steps of this one over 10 paired seeds, and stopped outside home 7 times
-# in 350 episodes against 5 in 700 (docs/RESULTS.md, issue 41).
+# took 1.23x the training steps of this one over 20 paired seeds, and stopped outside home 10 times
+# in 700 episodes against 5 (docs/RESULTS.md, issue 41).
 REFLECTION_PRESET: dict[str, Any] = dict(replay_sweeps=3)
 # The ground truth each episode record keeps from the world's last info.
 GROUND_TRUTH_KEYS: tuple[str, ...] = (
