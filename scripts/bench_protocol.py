@@ -88,6 +88,16 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, self-imitation": dict(reflection_kwargs=reflection(replay_sweeps=1, replay_target="return")),
     "SelfReflectAC, self-imitation x3": dict(reflection_kwargs=reflection(replay_target="return")),
     "SelfReflectAC, replay, rewind keeps bumps": dict(reflection_kwargs=reflection(rewind_keeps_bumps=True)),
+    # Which good episodes are reflected on: from the first success on (the first two episodes
+    # have nothing to compare with), only an episode as short as the shortest yet (the paper's:
+    # the second-shortest), or compared with the last 5 episodes only (the paper's §III window,
+    # which also rewinds a late long episode).
+    "SelfReflectAC, early reflection": dict(reflection_kwargs=reflection(reflect_early_successes=True)),
+    "SelfReflectAC, early reflection, replay x5": dict(
+        reflection_kwargs=reflection(reflect_early_successes=True, replay_sweeps=5)
+    ),
+    "SelfReflectAC, reflect on new bests": dict(reflection_kwargs=reflection(reflect_rank=1)),
+    "SelfReflectAC, reflection window 5": dict(reflection_kwargs=reflection(history_window=5)),
     # Stage 1: ε falling from 1.0, 0.3 or 0.1 over the 30 training episodes instead of 0.05 from the
     # start (1.0 with the paper's reflection: the protocol's default before issue 41).
     "SelfReflectAC, epsilon from 1.0": dict(algo_kwargs=dict(exploration_initial_eps=1.0)),
@@ -101,6 +111,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "SelfReflectAC, no reflection, epsilon from 0.3": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.3)
     ),
+    # Longer or shorter eligibility traces than the default λ 0.8: how far back the first
+    # episodes' step costs and goal reward reach.
+    "SelfReflectAC, lambda 0.95": dict(algo_kwargs=dict(trace_lambda=0.95)),
+    "SelfReflectAC, no reflection, lambda 0.95": dict(reflection_kwargs=None, algo_kwargs=dict(trace_lambda=0.95)),
+    "SelfReflectAC, lambda 0.6": dict(algo_kwargs=dict(trace_lambda=0.6)),
+    "SelfReflectAC, no reflection, lambda 0.6": dict(reflection_kwargs=None, algo_kwargs=dict(trace_lambda=0.6)),
     "SelfReflectAC, epsilon from 0.1": dict(algo_kwargs=dict(exploration_initial_eps=0.1)),
     "SelfReflectAC, no reflection, epsilon from 0.1": dict(
         reflection_kwargs=None, algo_kwargs=dict(exploration_initial_eps=0.1)

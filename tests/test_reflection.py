@@ -88,9 +88,25 @@ def test_history_window_forgets_an_early_long_episode() -> None:
     assert decide(PaperRule(rewind_after=2, history_window=4), lengths)[-1] == "rewind"
 
 
+def test_reflect_rank_and_early_successes_move_the_bar() -> None:
+    lengths = [80, 60, 70, 55, 58, 50]
+    # The paper's: <= the second-shortest (from the third episode on).
+    assert decide(PaperRule(), lengths) == [None, None, "reflect", "reflect", "reflect", "reflect"]
+    # Only new bests: 70 > 60 and 58 > 55 are left; the first one waits for a past episode.
+    assert decide(PaperRule(reflect_rank=1), lengths) == [None, "reflect", None, "reflect", None, "reflect"]
+    # Reflect on successes before there are enough episodes to compare with; failures never.
+    early = PaperRule(reflect_early_successes=True)
+    assert decide(early, lengths) == ["reflect", "reflect", "reflect", "reflect", "reflect", "reflect"]
+    assert decide(early, [80, 60, 70], failed=(0,)) == [None, "reflect", "reflect"]
+    third = PaperRule(reflect_rank=3, reflect_early_successes=True)
+    assert decide(third, [80, 60, 70, 85, 75])[-2:] == [None, "reflect"]
+
+
 def test_paper_rule_rejects_bad_settings() -> None:
     with pytest.raises(ValueError, match="rewind_after"):
         PaperRule(rewind_after=-1)
+    with pytest.raises(ValueError, match="reflect_rank=0 must be >= 1"):
+        PaperRule(reflect_rank=0)
     with pytest.raises(ValueError, match="history_window"):
         PaperRule(history_window=1)
 

@@ -17,7 +17,7 @@ class PaperRule:
     The paper's rule (§III.A), as a decision function ``rule(episode, past_episodes)``.
 
     - reflect when the episode reached the goal and its length is ≤ the second-smallest length of
-      the past episodes compared with (so at least two of them are needed);
+      the past episodes compared with (so at least two of them are needed; ``reflect_rank``);
     - rewind when it failed, or when it is at least as long as the longest of them; only once
       ``rewind_after`` episodes have passed (the paper's j initial non-reversing episodes).
 
@@ -35,6 +35,11 @@ class PaperRule:
         early very long episode no longer shields later bad ones); ``None``: all past episodes
     :param rewind_needs_success: rewind only once a past episode has succeeded
     :param max_consecutive_rewinds: at most this many rewinds in a row (``None``: no limit)
+    :param reflect_rank: reflect when the length is ≤ the ``reflect_rank``-th smallest of the
+        lengths compared with (the paper's: 2; 1, only an episode as short as the shortest yet)
+    :param reflect_early_successes: reflect on a success while fewer than ``reflect_rank`` past
+        episodes can be compared with (the missing lengths taken as unbounded); ``False``, the
+        paper's reading, waits for them
     """
 
     rewind_after: int = 5
@@ -42,11 +47,15 @@ class PaperRule:
     history_window: int | None = None
     rewind_needs_success: bool = True
     max_consecutive_rewinds: int | None = 1
+    reflect_rank: int = 2
+    reflect_early_successes: bool = False
 
     def __post_init__(self) -> None:
         for name in ("rewind_after", "reflect_after"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0")
+        if self.reflect_rank < 1:
+            raise ValueError(f"reflect_rank={self.reflect_rank!r} must be >= 1")
         if self.history_window is not None and self.history_window < 2:
             raise ValueError(f"history_window={self.history_window!r} must be >= 2 (or None for all episodes)")
         if self.max_consecutive_rewinds is not None and self.max_consecutive_rewinds < 1:
@@ -62,7 +71,11 @@ class PaperRule:
         )
         if not episode.success:
             return "rewind" if may_rewind else None
-        if len(past) >= self.reflect_after and len(lengths) >= 2 and episode.length <= lengths[1]:
+        if len(past) >= self.reflect_after and (
+            episode.length <= lengths[self.reflect_rank - 1]
+            if len(lengths) >= self.reflect_rank
+            else self.reflect_early_successes
+        ):
             return "reflect"
         if may_rewind and lengths and episode.length >= lengths[-1]:
             return "rewind"
@@ -89,6 +102,10 @@ class SelfReflectionCallback(BaseCallback):
     :param reflect_after: no reflection in the first N episodes (see :class:`PaperRule`); ignored
         with ``decision_fn``
     :param history_window: compare with the last N episodes only; ignored with ``decision_fn``
+    :param reflect_rank: reflect on an episode as short as the N-th shortest compared with (see
+        :class:`PaperRule`); ignored with ``decision_fn``
+    :param reflect_early_successes: reflect on successes before ``reflect_rank`` past episodes can
+        be compared with (see :class:`PaperRule`); ignored with ``decision_fn``
     :param decision_fn: your own rule, ``fn(episode, past_episodes) -> "reflect" | "rewind" | None``
         (default: :class:`PaperRule`)
     :param allow_reflect: carry out reflect decisions (``False``: the rewind-only ablation)
@@ -110,6 +127,8 @@ class SelfReflectionCallback(BaseCallback):
         rewind_after: int = 5,
         reflect_after: int = 0,
         history_window: int | None = None,
+        reflect_rank: int = 2,
+        reflect_early_successes: bool = False,
         decision_fn: DecisionFn | None = None,
         allow_reflect: bool = True,
         allow_rewind: bool = True,
@@ -128,6 +147,8 @@ class SelfReflectionCallback(BaseCallback):
                 rewind_after=rewind_after,
                 reflect_after=reflect_after,
                 history_window=history_window,
+                reflect_rank=reflect_rank,
+                reflect_early_successes=reflect_early_successes,
             )
             if decision_fn is None
             else decision_fn
