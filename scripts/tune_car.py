@@ -30,6 +30,9 @@ import bench_car
 import numpy as np
 import optuna
 
+# Heartbeats: a killed worker's trial is failed and run again (docs/SCALING.md).
+from sb3_selfreflect.experiments.studies import fail_stale_trials, study_storage
+
 VALIDATION = [900_000 + i for i in range(20)]
 
 
@@ -122,7 +125,9 @@ def work(args: argparse.Namespace, trials: int, worker: int, env_overrides: dict
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     sampler = optuna.samplers.TPESampler(seed=worker, n_startup_trials=8, multivariate=True)
     pruner = optuna.pruners.MedianPruner(n_startup_trials=5)
-    study = optuna.load_study(study_name=args.study_name, storage=args.storage, sampler=sampler, pruner=pruner)
+    storage = study_storage(args.storage)
+    study = optuna.load_study(study_name=args.study_name, storage=storage, sampler=sampler, pruner=pruner)
+    fail_stale_trials(study)
     study.optimize(
         lambda trial: objective(trial, args.algo, args.seeds_per_trial, args.steps, env_overrides), n_trials=trials
     )
@@ -146,7 +151,7 @@ def main() -> None:
     env_overrides = bench_car.key_values(args.env)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     study = optuna.create_study(
-        storage=args.storage, study_name=args.study_name, direction="maximize", load_if_exists=True
+        storage=study_storage(args.storage), study_name=args.study_name, direction="maximize", load_if_exists=True
     )
     if args.enqueue:
         study.enqueue_trial(bench_car.key_values(args.enqueue))

@@ -24,7 +24,7 @@ SCRIPT = textwrap.dedent(
 
     def tiny(index, sleep, marks, fail, die):
         with open(Path(marks) / f"{index}.runs", "a") as file:
-            file.write(f"{os.getpid()}\\n")
+            file.write(f"{os.getpid()}:{os.getsid(0)}\\n")  # the Ray node's session, in the tests
         time.sleep(sleep)
         if index == die:
             os.kill(os.getpid(), signal.SIGKILL)
@@ -139,11 +139,28 @@ def test_a_job_whose_ray_worker_dies_is_reported_and_the_others_finish(tmp_path)
 
 
 @pytest.mark.slow
+def test_a_local_ray_listens_and_talks_on_loopback_only(tmp_path) -> None:
+    environment = {k: v for k, v in os.environ.items() if k != "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"}
+    command = sweep_command(tmp_path, "--jobs", "2", "--sleep", "3", "--backend", "ray")
+    sweep = subprocess.Popen(command, env=environment, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while len(list((tmp_path / "sweep/marks").glob("*.runs"))) < 2:
+        assert sweep.poll() is None, sweep.stderr.read()[-3000:]  # type: ignore[union-attr]
+        assert time.monotonic() < deadline, "the jobs did not start within 120 s"
+        time.sleep(0.05)
+    # The driver, Ray's servers it started (GCS, raylet, agents) and the workers running the jobs.
+    sockets = local_servers.tcp_addresses(local_servers.descendants(sweep.pid))
+    _, err = sweep.communicate(timeout=300)
+    assert sweep.returncode == 0, err[-3000:]
+    assert len(sockets) > 10 and local_servers.off_loopback(sockets) == [], sockets
+
+
+@pytest.mark.slow
 def test_a_ray_cluster_joined_by_address_runs_the_sweep_and_resumes_it() -> None:
     # Ray's socket paths must stay short: a directory directly under /tmp, not pytest's deep tmp_path.
     with tempfile.TemporaryDirectory(prefix="ray", dir="/tmp") as directory:
         root = Path(directory)
-        with local_servers.ray_head(root / "head") as (address, env):
+        with local_servers.ray_head(root / "head") as (address, env, _):
             first = root / "first"
             first.mkdir()
             record = run_script(first, "--fail", "3", "--address", address, env=env)
@@ -151,6 +168,70 @@ def test_a_ray_cluster_joined_by_address_runs_the_sweep_and_resumes_it() -> None
             second = root / "second"
             second.mkdir()
             kill_then_resume(second, ["--address", address], env=env)
+
+
+def sessions(tmp_path: Path) -> dict[int, int]:
+    """The session (the Ray node, in the tests) each job of the sweep under ``tmp_path`` last ran in."""
+    marks = {int(p.stem): p.read_text().split() for p in (tmp_path / "sweep/marks").glob("*.runs")}
+    return {index: int(runs[-1].split(":")[1]) for index, runs in marks.items() if runs}
+
+
+def without_pids(results: dict) -> dict:
+    return {key: {k: v for k, v in result.items() if k != "pid"} for key, result in results.items()}
+
+
+@pytest.mark.slow
+def test_a_sweep_on_two_ray_nodes_survives_losing_one() -> None:
+    """
+    A head (1 CPU) and a second node joined by address (2 CPUs), as on two machines. The second
+    node's processes are killed mid-sweep: its jobs run again on the head, each job's result is
+    written once and the results are an undisturbed run's. Then, the node back, the driver is
+    killed and the sweep resumed: nothing finished runs twice.
+    """
+    with tempfile.TemporaryDirectory(prefix="ray", dir="/tmp") as directory:
+        root = Path(directory)
+        with local_servers.ray_head(root / "head", num_cpus=1) as (address, env, head):
+            with local_servers.ray_worker_node(root / "node", address, env, num_cpus=2) as node:
+                calm = root / "calm"
+                calm.mkdir()
+                undisturbed = run_script(calm, "--jobs", "6", "--address", address, env=env)
+                assert sorted(undisturbed["results"]) == [f"tiny/{i}" for i in range(6)]
+                assert node.process.pid in sessions(calm).values(), "no job ran on the second node"
+                # Both nodes listen and talk on loopback only.
+                sockets = local_servers.tcp_addresses(head.pids() + node.pids())
+                assert len(sockets) > 10 and local_servers.off_loopback(sockets) == []
+
+                lost = root / "lost"
+                lost.mkdir()
+                command = sweep_command(lost, "--jobs", "6", "--sleep", "4", "--address", address)
+                sweep = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                deadline = time.monotonic() + 120
+                # Wait for a job running on the second node, then take the node away.
+                while node.process.pid not in sessions(lost).values():
+                    assert sweep.poll() is None, sweep.stderr.read()[-3000:]  # type: ignore[union-attr]
+                    assert time.monotonic() < deadline, "no job reached the second node within 120 s"
+                    time.sleep(0.05)
+                finished_before = {int(key.split("/")[1]) for key in finished(lost)}
+                node.kill()
+                out, err = sweep.communicate(timeout=300)
+                assert sweep.returncode == 0, err[-3000:]
+            record = json.loads(out.strip().splitlines()[-1])
+            assert record["failures"] == {}
+            assert without_pids(record["results"]) == without_pids(undisturbed["results"])
+            runs = {int(p.stem): p.read_text().split() for p in (lost / "sweep/marks").glob("*.runs")}
+            on_node = {i for i, marks in runs.items() if any(m.endswith(f":{node.process.pid}") for m in marks)}
+            cut_short = on_node - finished_before
+            assert cut_short, "the killed node was running no job"
+            for index, marks in runs.items():
+                # A job the node was running ran again on the head; every other job ran once.
+                assert len(marks) == (2 if index in cut_short else 1), (index, marks, node.process.pid)
+                if index in cut_short:
+                    assert marks[1] == f"{record['results'][f'tiny/{index}']['pid']}:{head.process.pid}"
+            # The machine comes back; the driver is killed mid-sweep and the sweep resumed.
+            with local_servers.ray_worker_node(root / "back", address, env, num_cpus=2):
+                again = root / "again"
+                again.mkdir()
+                kill_then_resume(again, ["--address", address], env=env)
 
 
 def test_sweep_in_process_and_its_errors(tmp_path) -> None:

@@ -2,8 +2,10 @@
 
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -178,7 +180,8 @@ def test_optimize_two_workers_share_one_study(tmp_path) -> None:
 
 
 def test_optimize_two_workers_share_one_study_on_postgresql(tmp_path) -> None:
-    with local_servers.postgres_server() as storage:
+    with local_servers.postgres_server() as server:
+        storage = server.url
         two_workers_share_one_study(tmp_path, storage)
         # Both workers' trials, each with its own worker's log folder, sit in the server's one study.
         study = optuna.load_study(study_name="shared", storage=storage)
@@ -230,6 +233,20 @@ def test_bad_input_is_one_clear_line(tmp_path, args: list[str], config: str, mes
     assert "Traceback" not in run.stderr
 
 
+def test_optimize_refuses_a_grace_period_that_would_fail_live_trials(tmp_path) -> None:
+    run = cli(
+        "optimize", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
+        "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "--storage", f"sqlite:///{tmp_path / 'study.db'}",
+        "--study-name", "s", "--heartbeat-interval", "5", "--grace-period", "5", cwd=tmp_path,
+    )  # fmt: skip
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    errors = [line for line in run.stderr.splitlines() if line.strip()]
+    assert errors == [
+        "sb3-selfreflect optimize: error: grace_period=5 must be longer than heartbeat_interval=5: "
+        "a live trial would be taken for a dead one"
+    ]
+
+
 def test_unknown_command_and_debug_tracebacks(tmp_path) -> None:
     run = cli("fly", cwd=tmp_path)
     assert run.returncode == 2 and "unknown command 'fly'" in run.stderr
@@ -258,3 +275,89 @@ def test_the_sampler_searches_the_defaults_space_and_builds_a_model() -> None:
         assert model.average_share == trial.params["average_share"] and model.averaged_policy is not None
         hidden = [layer.out_features for layer in model.policy.actor_net if isinstance(layer, th.nn.Linear)][:-1]
         assert hidden == NET_ARCHS[trial.params["net_arch"]]
+
+
+FAULT_FLAGS = [
+    "--algo", "selfreflect_ac", "--env", "GridHoming-v0", "--conf-file", str(CONFIGS / "selfreflect_ac.yml"),
+    "-n", "3000", "--max-total-trials", "4", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
+    "--study-name", "faults", "--eval-episodes", "1", "--n-evaluations", "2",
+    "--heartbeat-interval", "1", "--grace-period", "3",
+]  # fmt: skip
+
+
+def study_worker(tmp_path: Path, storage: str, index: int) -> subprocess.Popen:
+    """An ``optimize`` worker of the study "faults" (4 trials), in its own session, writing ``worker<index>.log``."""
+    command = [CLI, "optimize", *FAULT_FLAGS, "--storage", storage, "-f", f"logs{index}", "--seed", str(index)]
+    log = (tmp_path / f"worker{index}.log").open("a")
+    return subprocess.Popen(command, cwd=tmp_path, stdout=log, stderr=log, start_new_session=True)
+
+
+def study_trials(storage: str, *states: optuna.trial.TrialState) -> list[optuna.trial.FrozenTrial]:
+    return optuna.load_study(study_name="faults", storage=storage).get_trials(states=states or None)
+
+
+def wait_for_running_trials(storage: str, count: int, workers: list[subprocess.Popen], tmp_path: Path) -> None:
+    deadline = time.monotonic() + 180
+    while len(study_trials(storage, optuna.trial.TrialState.RUNNING)) < count:
+        logs = "\n".join(p.read_text() for p in sorted(tmp_path.glob("worker*.log")))
+        assert all(worker.poll() is None for worker in workers), logs[-3000:]
+        assert time.monotonic() < deadline, f"{count} trial(s) did not start within 180 s"
+        time.sleep(0.1)
+
+
+def test_a_killed_worker_and_a_database_restart_lose_no_trial(tmp_path) -> None:
+    """
+    Two workers on one PostgreSQL study of 4 trials: one is killed (SIGKILL) mid-trial, then the
+    server restarts while the other trains. The dead worker's trial is failed once its heartbeat is
+    stale and run again; a worker the restart cut off (a database call while the server was down)
+    stops naming the database, and a re-run continues the study. Bounded: each run has a timeout, at most three re-runs.
+    """
+    with local_servers.postgres_server() as server:
+        optuna.create_study(study_name="faults", storage=server.url, direction="maximize")
+        killed, survivor = study_worker(tmp_path, server.url, 1), study_worker(tmp_path, server.url, 2)
+        wait_for_running_trials(server.url, 2, [killed, survivor], tmp_path)
+        os.killpg(killed.pid, signal.SIGKILL)
+        killed.wait()
+        server.restart()
+        outcomes = [survivor.wait(timeout=600)]
+        for attempt in range(3):
+            if len(study_trials(server.url, optuna.trial.TrialState.COMPLETE)) >= 4:
+                break
+            outcomes.append(study_worker(tmp_path, server.url, 3 + attempt).wait(timeout=600))
+        logs = "\n".join(p.read_text() for p in sorted(tmp_path.glob("worker*.log")))
+        assert set(outcomes) <= {0, 1}, logs[-4000:]
+        if 1 in outcomes:  # a worker the restart cut off says what happened, in one line
+            assert "error: lost the study's database postgresql+psycopg2://postgres@127.0.0.1:" in logs
+        everything = study_trials(server.url)
+        by_state = {state: [t for t in everything if t.state == state] for state in optuna.trial.TrialState}
+        assert len(by_state[optuna.trial.TrialState.COMPLETE]) == 4, [(t.number, t.state) for t in everything]
+        assert by_state[optuna.trial.TrialState.RUNNING] == by_state[optuna.trial.TrialState.WAITING] == []
+        # The killed worker's trial failed, and its copy (Optuna marks it with the trial it retries)
+        # finished. A trial failed otherwise is one a database call during the restart cut short:
+        # its worker stopped with the message above.
+        retried = {t.system_attrs["failed_trial"]: t for t in everything if "failed_trial" in t.system_attrs}
+        failed = [t.number for t in by_state[optuna.trial.TrialState.FAIL]]
+        assert set(failed) & set(retried), [(t.number, t.state, t.system_attrs) for t in everything]
+        for number in set(failed) & set(retried):
+            assert retried[number].state == optuna.trial.TrialState.COMPLETE
+            # The copy keeps what the dead trial had drawn (all of it, or what it drew before the kill).
+            assert everything[number].params.items() <= retried[number].params.items()
+        assert len(set(failed) - set(retried)) <= outcomes.count(1)
+
+
+def test_a_worker_whose_database_stops_says_so_and_a_rerun_finishes_the_study(tmp_path) -> None:
+    with local_servers.postgres_server() as server:
+        optuna.create_study(study_name="faults", storage=server.url, direction="maximize")
+        worker = study_worker(tmp_path, server.url, 1)
+        wait_for_running_trials(server.url, 1, [worker], tmp_path)
+        server.stop()
+        assert worker.wait(timeout=600) == 1
+        log = (tmp_path / "worker1.log").read_text()
+        assert "optimize: error: lost the study's database postgresql+psycopg2://postgres@127.0.0.1:" in log
+        assert "run the same command again to continue the study" in log and "Traceback" not in log
+        server.start()
+        assert study_worker(tmp_path, server.url, 2).wait(timeout=600) == 0, (tmp_path / "worker2.log").read_text()
+        trials = study_trials(server.url)
+        states = [t.state for t in trials]
+        assert states.count(optuna.trial.TrialState.COMPLETE) == 4, states
+        assert optuna.trial.TrialState.RUNNING not in states and optuna.trial.TrialState.WAITING not in states

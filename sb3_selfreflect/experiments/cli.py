@@ -8,6 +8,7 @@ SelfReflectAC and the worlds registered, the same flags; plus this project's own
     sb3-selfreflect optimize --algo selfreflect_ac --env GridHoming-v0 --storage sqlite:///study.db --study-name s
 """
 
+import argparse
 import difflib
 import importlib
 import inspect
@@ -19,9 +20,13 @@ import time
 import traceback
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import yaml
+
+if TYPE_CHECKING:
+    from sb3_selfreflect.experiments.studies import StudyOptions
 
 USAGE = (
     "usage: sb3-selfreflect {train,enjoy,record-video,optimize} [rl-zoo3 flags...]\n"
@@ -84,19 +89,45 @@ def check_config(argv: list[str]) -> None:
         raise UsageError(f"config file {conf}, entry {env_id}: unknown hyperparameter(s) {unknown} for {algo}")
 
 
-def prepare_study(argv: list[str], attempts: int = 20) -> None:
+def study_options(argv: list[str]) -> tuple[list[str], "StudyOptions"]:
+    """
+    ``optimize``'s own flags, which rl-zoo3 does not know: the heartbeats and retries of a
+    database study (:class:`~sb3_selfreflect.experiments.studies.StudyOptions`).
+
+    :return: the flags left for rl-zoo3, and the options
+    :raises UsageError: for a value the options refuse
+    """
+    from sb3_selfreflect.experiments.studies import StudyOptions
+
+    defaults = StudyOptions()
+    parser = argparse.ArgumentParser(prog="sb3-selfreflect optimize", add_help=False)
+    parser.add_argument("--heartbeat-interval", type=int, default=defaults.heartbeat_interval)
+    parser.add_argument("--grace-period", type=int, default=defaults.grace_period)
+    parser.add_argument("--max-retry", type=int, default=defaults.max_retry)
+    known, rest = parser.parse_known_args(argv)
+    try:
+        return rest, StudyOptions(known.heartbeat_interval, known.grace_period, known.max_retry)
+    except ValueError as error:
+        raise UsageError(str(error)) from error
+
+
+def prepare_study(argv: list[str], options: "StudyOptions", attempts: int = 20) -> None:
     """
     Create the Optuna study of ``--storage``/``--study-name`` before rl-zoo3 does: workers that
     start together on one database otherwise race to create its tables. rl-zoo3 then loads it.
     """
     import optuna
 
+    from sb3_selfreflect.experiments.studies import is_database_url, study_storage
+
     storage, name = _flag(argv, "--storage"), _flag(argv, "--study-name")
-    if storage is None or name is None or storage.endswith(".log"):
+    if storage is None or name is None or not is_database_url(storage):
         return  # no shared study, or rl-zoo3's journal file, which locks by itself
     for attempt in range(attempts):
         try:
-            optuna.create_study(storage=storage, study_name=name, load_if_exists=True, direction="maximize")
+            optuna.create_study(
+                storage=study_storage(storage, options), study_name=name, load_if_exists=True, direction="maximize"
+            )
             return
         except Exception as error:  # the other worker's half-made schema: a database error of any driver
             if attempt == attempts - 1:
@@ -151,23 +182,37 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sb3-selfreflect: unknown command {command!r}\n{USAGE}", file=sys.stderr)
         return 2
     run, extra = COMMANDS[command]
-    from sb3_selfreflect.experiments.zoo import register
+    from sb3_selfreflect.experiments.studies import database_error, describe, redacted
+    from sb3_selfreflect.experiments.zoo import ExperimentManager, register
 
     register()
     saved = sys.argv
-    sys.argv = [f"sb3-selfreflect {command}", *extra, *rest]
     try:
+        if command == "optimize":
+            rest, ExperimentManager.study_options = study_options(rest)
+        sys.argv = [f"sb3-selfreflect {command}", *extra, *rest]
         if "-h" not in rest and "--help" not in rest:
             check_config(rest)
             if command == "optimize":
-                prepare_study(rest)
+                prepare_study(rest, ExperimentManager.study_options)
         run()
     except UsageError as error:
         print(f"sb3-selfreflect {command}: error: {error}", file=sys.stderr)
         return 2
-    except (ValueError, TypeError, KeyError, FileNotFoundError, AssertionError) as error:
+    except Exception as error:
         if os.environ.get("SB3_SELFREFLECT_DEBUG"):
             traceback.print_exc()
+        lost = database_error(error)
+        if lost is not None:  # the study's database went away mid-study
+            storage = redacted(_flag(rest, "--storage") or "")
+            print(
+                f"sb3-selfreflect {command}: error: lost the study's database {storage}: {describe(lost)}. "
+                "The finished trials are kept; run the same command again to continue the study.",
+                file=sys.stderr,
+            )
+            return 1
+        if not isinstance(error, (ValueError, TypeError, KeyError, FileNotFoundError, AssertionError)):
+            raise
         message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         print(f"sb3-selfreflect {command}: error: {type(error).__name__}: {message}", file=sys.stderr)
         return 2

@@ -13,10 +13,12 @@ import argparse
 import hashlib
 import importlib.util
 import json
+import os
 import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -214,13 +216,14 @@ def _on_ray(
         return
     import ray
 
-    started = not ray.is_initialized()
-    if started:
-        if address is None:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
-        else:
-            ray.init(address=address, log_to_driver=False)
-    try:
+    with ExitStack() as stack:
+        if not ray.is_initialized():
+            if address is None:
+                stack.enter_context(_ray_on_loopback())
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+            stack.callback(ray.shutdown)
         # Retries cover a lost worker or node; the job's own exceptions are caught in run_job.
         remote = ray.remote(num_cpus=1, max_retries=2)(run_job)
         function_ref = ray.put(function)
@@ -238,9 +241,33 @@ def _on_ray(
                     # The node that ran it does not share this file system: keep the result here too.
                     write_atomically(result_path(out, key), json.dumps(value, indent=1))
                 yield key, finished, value
+
+
+# Ray's switch for a Ray on one machine (meant for macOS and Windows): off, Ray takes loopback for
+# the node's address and binds its servers to it. On (Linux's default), Ray replaces even 127.0.0.1
+# (ray.init's _node_ip_address too) by the machine's network address and listens on every
+# interface (ray._private.services.resolve_ip_for_localhost, Ray 2.61).
+RAY_CLUSTERS_SWITCH = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextmanager
+def _ray_on_loopback() -> Iterator[None]:
+    """While a local Ray starts and runs, nothing it starts listens or talks beyond loopback."""
+    import ray._private.ray_constants as ray_constants
+
+    saved = os.environ.get(RAY_CLUSTERS_SWITCH)
+    os.environ[RAY_CLUSTERS_SWITCH] = "0"  # for the processes Ray starts, which read it at import
+    ray_constants.ENABLE_RAY_CLUSTER = False  # read at import here too, and Ray may be imported already
+    try:
+        yield
     finally:
-        if started:
-            ray.shutdown()
+        if saved is None:
+            del os.environ[RAY_CLUSTERS_SWITCH]
+        else:
+            os.environ[RAY_CLUSTERS_SWITCH] = saved
+        ray_constants.ENABLE_RAY_CLUSTER = ray_constants.env_bool(
+            RAY_CLUSTERS_SWITCH, not ray_constants.IS_WINDOWS_OR_OSX
+        )
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser, workers: int = 2) -> None:

@@ -5,12 +5,13 @@ trial converter), imports the worlds, and mends a flaw: ``env_kwargs`` from the 
 the evaluation env, and ``record_video`` ignores the YAML's ``env_kwargs`` altogether.
 """
 
-from typing import Any
+from typing import Any, ClassVar
 
 import optuna
 from rl_zoo3 import exp_manager, hyperparams_opt, utils
 
 import envs  # noqa: F401  (registers the environment ids)
+from sb3_selfreflect.experiments.studies import StudyOptions, fail_stale_trials, is_database_url, study_storage
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
 ALGO_ID = "selfreflect_ac"
@@ -81,8 +82,31 @@ def convert_selfreflect_ac_params(sampled_params: dict[str, Any]) -> dict[str, A
 class ExperimentManager(exp_manager.ExperimentManager):
     """
     rl-zoo3's experiment manager, with the YAML's ``env_kwargs`` given to the evaluation env too,
-    and ``--trial-id 0`` loaded from the study (rl-zoo3 tests the id for truth and skipped it).
+    ``--trial-id 0`` loaded from the study (rl-zoo3 tests the id for truth and skipped it), and a
+    database study that survives its workers (:mod:`sb3_selfreflect.experiments.studies`).
     """
+
+    # Heartbeats and retries of the study (``sb3-selfreflect optimize --heartbeat-interval ...``).
+    study_options: ClassVar[StudyOptions] = StudyOptions()
+
+    def hyperparameters_optimization(self) -> None:
+        if not self.storage or not is_database_url(self.storage):
+            return super().hyperparameters_optimization()
+        storage, create_study = study_storage(self.storage, self.study_options), optuna.create_study
+
+        def create_resilient_study(*args: Any, **kwargs: Any) -> optuna.Study:
+            study = create_study(*args, **{**kwargs, "storage": storage})
+            # Before rl-zoo3 counts the trials for --max-total-trials: a dead worker's trial is
+            # RUNNING until failed, and would be counted for ever.
+            fail_stale_trials(study)
+            return study
+
+        # rl-zoo3 builds its study from the URL, with no heartbeat; its one call is the only seam.
+        optuna.create_study = create_resilient_study
+        try:
+            return super().hyperparameters_optimization()
+        finally:
+            optuna.create_study = create_study
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         if self.trial_id != 0 or not (self.storage and self.study_name):
