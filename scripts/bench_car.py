@@ -37,7 +37,7 @@ import numpy as np
 import yaml
 
 from envs.car.sonar_car import RANDOM_MAP_SEEDS
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep
+from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, positive_int, report_failures, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
@@ -383,7 +383,7 @@ def key_values(items: list[str]) -> dict[str, Any]:
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=10, help="training seeds on random maps (A2C)")
+    parser.add_argument("--seeds", type=positive_int, default=10, help="training seeds on random maps (A2C)")
     parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
     parser.add_argument(
         "--u-learners", nargs="*", choices=list(U_FAMILY), default=list(U_FAMILY), help="a subset of the U learners"

@@ -14,6 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.experiments.sweep import positive_int
 
 
 def timed(fn, repeats: int) -> float:
@@ -51,8 +52,8 @@ def visual_homing(width: int, height: int, steps: int, repeats: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--steps", type=positive_int, default=1000)
+    parser.add_argument("--repeats", type=positive_int, default=5)
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}")
     for width, height in ((160, 120), (80, 60)):

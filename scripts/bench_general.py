@@ -34,7 +34,15 @@ import numpy as np
 
 from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
+from sb3_selfreflect.experiments.sweep import (
+    Job,
+    add_sweep_arguments,
+    digest,
+    positive_int,
+    report_failures,
+    run_sweep,
+    slug,
+)
 
 
 @dataclass(frozen=True)
@@ -204,7 +212,7 @@ def plot(runs: list[dict[str, Any]], tasks: list[str], algos: list[str], path: P
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--seeds", type=positive_int, default=10)
     parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
     parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")

@@ -16,6 +16,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import PaperRule, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
+from sb3_selfreflect.experiments.sweep import positive_int
 
 # Returns in (0, 1) for the paper's sigmoid critic: the rules were measured on the paper's configuration.
 ENV_KWARGS = dict(step_reward=0.07)
@@ -31,8 +32,8 @@ VARIANTS = {
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=5000)
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--steps", type=positive_int, default=5000)
+    parser.add_argument("--seeds", type=positive_int, default=10)
     parser.add_argument("--eval-episodes", type=int, default=5)
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}")

@@ -33,6 +33,7 @@ import torch
 
 import envs  # noqa: F401  (registers VisualHoming-v0)
 from envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.experiments.sweep import positive_int
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HomeTest
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_test, views_at
@@ -142,7 +143,7 @@ def summary(results: list[dict[str, Any]]) -> str:
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=5, help="how many world seeds")
+    parser.add_argument("--seeds", type=positive_int, default=5, help="how many world seeds")
     parser.add_argument("--first-seed", type=int, default=0, help="the first world seed")
     parser.add_argument("--per-ring", type=int, default=400, help="held-out views per ring and heading kind")
     parser.add_argument("--reach-poses", type=int, default=60, help="poses near home for the 3-action search")

@@ -20,6 +20,7 @@ from stable_baselines3 import A2C
 import envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
+from sb3_selfreflect.experiments.sweep import positive_int
 
 ENV_ID = "GridHoming-v0"
 # The grid world with returns in (0, 1), so that the paper's sigmoid critic learns too (docs/ALGORITHM.md).
@@ -42,8 +43,8 @@ def steps_per_second(algo: str, steps: int, seed: int) -> float:
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=5000)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--steps", type=positive_int, default=5000)
+    parser.add_argument("--repeats", type=positive_int, default=5)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: what a small net wants)")
     add_result_arguments(parser, "Speed: SelfReflectAC against SB3 A2C")
     return parser

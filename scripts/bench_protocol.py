@@ -29,7 +29,15 @@ from sb3_selfreflect import EpisodeRecord
 from sb3_selfreflect.experiments import statistics
 from sb3_selfreflect.experiments.protocol import REFLECTION_PRESET, ProtocolConfig, protocol_world, run_protocol
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, report_failures, run_sweep, slug
+from sb3_selfreflect.experiments.sweep import (
+    Job,
+    add_sweep_arguments,
+    digest,
+    positive_int,
+    report_failures,
+    run_sweep,
+    slug,
+)
 from sb3_selfreflect.vision.home_test import HOME_VIEWS
 from sb3_selfreflect.vision.simulated import FeatureFit
 
@@ -308,7 +316,7 @@ def plot(rows: list[dict[str, Any]], runs: list[dict[str, Any]], path: Path) -> 
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", type=int, default=10)
+    parser.add_argument("--seeds", type=positive_int, default=10)
     parser.add_argument("--out", type=Path, default=Path("runs/bench_protocol"))
     parser.add_argument(
         "--variants",

@@ -32,6 +32,7 @@ import optuna
 
 # Heartbeats: a killed worker's trial is failed and run again (docs/SCALING.md).
 from sb3_selfreflect.experiments.studies import fail_stale_trials, study_storage
+from sb3_selfreflect.experiments.sweep import positive_int
 
 VALIDATION = [900_000 + i for i in range(20)]
 
@@ -136,10 +137,14 @@ def work(args: argparse.Namespace, trials: int, worker: int, env_overrides: dict
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=list(SPACES), default="a2c", help="the learner and its world")
-    parser.add_argument("--trials", type=int, default=30, help="trials per run of this command, over its workers")
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--seeds-per-trial", type=int, default=3)
-    parser.add_argument("--steps", type=int, default=None, help="training steps per seed (default: the entry's)")
+    parser.add_argument(
+        "--trials", type=positive_int, default=30, help="trials per run of this command, over its workers"
+    )
+    parser.add_argument("--workers", type=positive_int, default=2)
+    parser.add_argument("--seeds-per-trial", type=positive_int, default=3)
+    parser.add_argument(
+        "--steps", type=positive_int, default=None, help="training steps per seed (default: the entry's)"
+    )
     parser.add_argument("--env", nargs="*", default=[], help="fixed world KEY=VALUE keywords: observe_turning=true")
     parser.add_argument(
         "--enqueue", nargs="*", default=[], help="a trial's parameters to try first, KEY=VALUE: n_envs=8 shaping=0.1"

@@ -108,10 +108,20 @@ def test_the_visual_homing_yaml_entry_is_the_protocols_selfreflect_ac() -> None:
 
 
 @pytest.mark.parametrize("script", sorted((ROOT / "scripts").glob("*.py")), ids=lambda path: path.name)
-def test_every_script_imports(script: Path, monkeypatch) -> None:
+def test_every_script_imports(script: Path, monkeypatch, tmp_path) -> None:
     # A script's own imports are checked by nothing else until someone runs it (a renamed function
     # of bench_general.py once broke diagnose_general.py); their main() runs only as __main__.
+    # In an empty folder: the quickstart runs as it is imported, and saves its model where it runs.
+    monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(ROOT / "scripts"))
     spec = importlib.util.spec_from_file_location(f"script_{script.stem}", script)
     assert spec is not None and spec.loader is not None
     spec.loader.exec_module(importlib.util.module_from_spec(spec))
+
+
+@pytest.mark.skipif(not (ROOT / ".git").exists(), reason="not a git checkout")
+def test_no_trained_model_or_weights_are_kept_in_the_repository() -> None:
+    # A model is what a command makes (the quickstart's zip, a run's policy.pth), not a source.
+    tracked = subprocess.run(["git", "-C", str(ROOT), "ls-files"], capture_output=True, text=True, check=True).stdout
+    models = [name for name in tracked.split() if name.endswith((".zip", ".pth", ".pt", ".pkl", ".npz", ".onnx"))]
+    assert models == []

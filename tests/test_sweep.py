@@ -1,5 +1,6 @@
 """The sweep runner: results on disk, failures reported, resume after a kill; process pool, local Ray, Ray cluster."""
 
+import argparse
 import json
 import os
 import signal
@@ -13,7 +14,7 @@ from pathlib import Path
 import local_servers
 import pytest
 
-from sb3_selfreflect.experiments.sweep import Job, resolve_backend, result_path, run_sweep
+from sb3_selfreflect.experiments.sweep import Job, positive_int, resolve_backend, result_path, run_sweep
 
 # Run as a script, so that Ray sends its job function by value and the test can kill it mid-sweep.
 SCRIPT = textwrap.dedent(
@@ -262,3 +263,16 @@ def test_without_ray_the_same_sweep_runs_on_a_process_pool(monkeypatch) -> None:
         resolve_backend("ray", None)
     monkeypatch.setattr(sweep, "ray_available", lambda: True)
     assert resolve_backend("auto", None) == "ray"
+
+
+def test_counts_on_the_command_line_must_be_whole_and_positive() -> None:
+    assert positive_int("3") == 3
+    for text, message in (("0", "0 must be at least 1"), ("-1", "-1 must be at least 1"), ("two", "'two' is not")):
+        with pytest.raises(argparse.ArgumentTypeError, match=message):
+            positive_int(text)
+    root = Path(__file__).resolve().parents[1]
+    for script, flag in (("bench_protocol.py", "--seeds"), ("bench_general.py", "--workers")):
+        done = subprocess.run(
+            [sys.executable, str(root / "scripts" / script), flag, "0"], capture_output=True, text=True, timeout=120
+        )
+        assert done.returncode == 2 and f"argument {flag}: 0 must be at least 1" in done.stderr, done.stderr

@@ -249,6 +249,7 @@ def test_the_random_reflex_is_seeded_and_can_be_switched_off() -> None:
         (dict(side="left"), "side='left'"),
         (dict(turn=0.0), "turn=0.0"),
         (dict(backoff=-0.1), "backoff=-0.1"),
+        (dict(backoff=float("inf")), "backoff=inf must be a finite number >= 0 metres"),
         (dict(distance=0.1), "unknown keys"),
         ("on", "reflex='on'"),
     ],

@@ -5,6 +5,7 @@ simulated world (:class:`envs.homing.visual_homing.VisualHomingEnv`) and the rea
 (:class:`envs.nxt.robot.NXTRobotVecEnv`).
 """
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,8 +31,8 @@ class Reflex:
     side: str = "random"
 
     def __post_init__(self) -> None:
-        if not self.backoff >= 0:
-            raise ValueError(f"reflex backoff={self.backoff!r} must be >= 0 metres")
+        if not 0 <= self.backoff < math.inf:
+            raise ValueError(f"reflex backoff={self.backoff!r} must be a finite number >= 0 metres")
         if not 0 < self.turn <= 180:
             raise ValueError(f"reflex turn={self.turn!r} must lie in (0, 180] degrees")
         if self.side not in REFLEX_SIDES:

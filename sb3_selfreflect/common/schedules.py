@@ -1,5 +1,7 @@
 """Step sizes given as a number, a callable of the progress remaining, or an rl-zoo3 string."""
 
+import math
+
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import FloatSchedule, LinearSchedule
 
@@ -23,9 +25,11 @@ def as_schedule(value: float | str | Schedule, name: str) -> FloatSchedule:
             initial = None
         if kind != "lin" or initial is None:
             raise ValueError(f"{name}={value!r}: expected a number, a callable or 'lin_<initial value>'")
+        if not 0 <= initial < math.inf:
+            raise ValueError(f"{name}={value!r}: a step size must be a finite number >= 0")
         value = LinearSchedule(initial, 0.0, 1.0)
     if isinstance(value, bool) or not (isinstance(value, int | float) or callable(value)):
         raise ValueError(f"{name}={value!r}: expected a number, a callable or 'lin_<initial value>'")
-    if isinstance(value, int | float) and not value >= 0:
+    if isinstance(value, int | float) and not 0 <= value < math.inf:
         raise ValueError(f"{name}={value!r}: a step size must be a finite number >= 0")
     return FloatSchedule(value)

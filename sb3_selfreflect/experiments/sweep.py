@@ -270,9 +270,20 @@ def _ray_on_loopback() -> Iterator[None]:
         )
 
 
+def positive_int(text: str) -> int:
+    """An argparse type for a count (seeds, workers, steps): a whole number >= 1, else a usage error naming it."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    return value
+
+
 def add_sweep_arguments(parser: argparse.ArgumentParser, workers: int = 2) -> None:
     """The runner's command-line flags, the same in every benchmark script."""
-    parser.add_argument("--workers", type=int, default=workers, help="parallel jobs on this machine")
+    parser.add_argument("--workers", type=positive_int, default=workers, help="parallel jobs on this machine")
     parser.add_argument(
         "--backend", choices=BACKENDS, default="auto", help="ray (when installed, the default) or a local process pool"
     )

@@ -99,6 +99,13 @@ class BlendedPolicy(BasePolicy):
             raise ValueError(f"net_arch={net_arch!r}: hidden layer sizes must be positive integers")
         if not actor_init_std >= 0:
             raise ValueError(f"actor_init_std={actor_init_std!r} must be >= 0")
+        for name, flag in (
+            ("layer_norm", layer_norm),
+            ("with_bias", with_bias),
+            ("normalize_features", normalize_features),
+        ):
+            if not isinstance(flag, bool):  # a YAML "no" read as a string would be true
+                raise ValueError(f"{name}={flag!r} must be True or False")
         super().__init__(
             observation_space,
             action_space,

@@ -244,7 +244,9 @@ class SelfReflectAC(BaseAlgorithm):
                 raise ValueError(f"{name}={value!r} is out of range: it must lie in [0, 1]")
         if not self.rho > 0:
             raise ValueError(f"rho={self.rho!r} must be > 0 (rewind divides by it)")
-        if self.average_share is not None and not 0.0 < self.average_share <= 1.0:
+        if self.average_share is not None and (
+            isinstance(self.average_share, bool) or not 0.0 < self.average_share <= 1.0
+        ):
             raise ValueError(f"average_share={self.average_share!r} must lie in (0, 1] (or None: no averaging)")
         if self.kappa is not None and not self.kappa > 0:
             raise ValueError(f"kappa={self.kappa!r} must be > 0 (or None: no overshoot bound)")
