@@ -24,6 +24,9 @@ FORBIDDEN = {
     PACKAGE / "common": ("sb3_selfreflect.selfreflect_ac", "sb3_selfreflect.vision", "sb3_selfreflect.experiments"),
     PACKAGE / "selfreflect_ac": ("sb3_selfreflect.vision", "sb3_selfreflect.experiments"),
     PACKAGE / "vision": ("sb3_selfreflect.selfreflect_ac", "sb3_selfreflect.experiments"),
+    # The CLI starts the studio by its module's name; nothing below imports it.
+    PACKAGE / "experiments": ("sb3_selfreflect.studio",),
+    PACKAGE / "studio": ("sb3_selfreflect.vision",),
 }
 
 
@@ -125,3 +128,8 @@ def test_no_trained_model_or_weights_are_kept_in_the_repository() -> None:
     tracked = subprocess.run(["git", "-C", str(ROOT), "ls-files"], capture_output=True, text=True, check=True).stdout
     models = [name for name in tracked.split() if name.endswith((".zip", ".pth", ".pt", ".pkl", ".npz", ".onnx"))]
     assert models == []
+
+
+def test_every_subpackage_has_a_layer_rule() -> None:
+    subpackages = {path.parent for path in PACKAGE.glob("*/__init__.py")}
+    assert subpackages == set(FORBIDDEN) - {ROOT / "envs"}

@@ -218,6 +218,14 @@ def test_decision_function_returning_garbage_is_an_error() -> None:
         model.learn(6, callback=SelfReflectionCallback(decision_fn=lambda e, past: "forget"))
 
 
+def test_rule_settings_beside_a_decision_function_are_an_error_not_ignored() -> None:
+    with pytest.raises(ValueError, match=r"rewind_after=2, history_window=4: settings of the paper's rule"):
+        SelfReflectionCallback(rewind_after=2, history_window=4, decision_fn=PaperRule())
+    # Left at their defaults they say nothing, and the function is the one used.
+    rule = PaperRule(reflect_rank=1)
+    assert SelfReflectionCallback(decision_fn=rule).decision_fn is rule
+
+
 def test_callback_refuses_other_algorithms() -> None:
     with pytest.raises(TypeError, match="SelfReflectAC"):
         A2C("MlpPolicy", gym.make("GridHoming-v0"), n_steps=5).learn(5, callback=SelfReflectionCallback())

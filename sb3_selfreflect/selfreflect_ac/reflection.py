@@ -98,14 +98,13 @@ class SelfReflectionCallback(BaseCallback):
     nothing. Episodes with learning switched off (cool-down) are left alone, unless the model keeps
     their learning traces (``cooldown_learning_traces``): then they may be reflected on, never rewound.
 
-    :param rewind_after: the paper's j (see :class:`PaperRule`); ignored with ``decision_fn``
-    :param reflect_after: no reflection in the first N episodes (see :class:`PaperRule`); ignored
-        with ``decision_fn``
-    :param history_window: compare with the last N episodes only; ignored with ``decision_fn``
-    :param reflect_rank: reflect on an episode as short as the N-th shortest compared with (see
-        :class:`PaperRule`); ignored with ``decision_fn``
+    :param rewind_after: the paper's j (see :class:`PaperRule`, as the next four; with
+        ``decision_fn``, these keep their defaults: another value is an error)
+    :param reflect_after: no reflection in the first N episodes
+    :param history_window: compare with the last N episodes only
+    :param reflect_rank: reflect on an episode as short as the N-th shortest compared with
     :param reflect_early_successes: reflect on successes before ``reflect_rank`` past episodes can
-        be compared with (see :class:`PaperRule`); ignored with ``decision_fn``
+        be compared with
     :param decision_fn: your own rule, ``fn(episode, past_episodes) -> "reflect" | "rewind" | None``
         (default: :class:`PaperRule`)
     :param allow_reflect: carry out reflect decisions (``False``: the rewind-only ablation)
@@ -138,21 +137,25 @@ class SelfReflectionCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
+        rule = dict(
+            rewind_after=rewind_after,
+            reflect_after=reflect_after,
+            history_window=history_window,
+            reflect_rank=reflect_rank,
+            reflect_early_successes=reflect_early_successes,
+        )
+        if decision_fn is not None:
+            ignored = {name: value for name, value in rule.items() if value != getattr(PaperRule(), name)}
+            if ignored:
+                raise ValueError(
+                    f"{', '.join(f'{k}={v!r}' for k, v in ignored.items())}: settings of the paper's rule, "
+                    "which decision_fn replaces (give them to PaperRule, or leave them out)"
+                )
         if replay_sweeps < 0:
             raise ValueError(f"replay_sweeps={replay_sweeps!r} must be >= 0")
         if replay_target not in REPLAY_TARGETS:
             raise ValueError(f"replay_target={replay_target!r} is unknown; expected one of {REPLAY_TARGETS}")
-        self.decision_fn: DecisionFn = (
-            PaperRule(
-                rewind_after=rewind_after,
-                reflect_after=reflect_after,
-                history_window=history_window,
-                reflect_rank=reflect_rank,
-                reflect_early_successes=reflect_early_successes,
-            )
-            if decision_fn is None
-            else decision_fn
-        )
+        self.decision_fn: DecisionFn = PaperRule(**rule) if decision_fn is None else decision_fn
         self.allow_reflect = allow_reflect
         self.allow_rewind = allow_rewind
         self.replay_sweeps = replay_sweeps

@@ -16,6 +16,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import LinearSchedule, safe_mean
+from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
 from sb3_selfreflect.common.episodes import EpisodeRecord
@@ -86,8 +87,10 @@ class SelfReflectAC(BaseAlgorithm):
 
     :param policy: the policy: ``"BlendedPolicy"`` or a :class:`BlendedPolicy` subclass
     :param env: the environment (one: the traces are per episode, so ``n_envs`` must be 1)
-    :param learning_rate: critic step size α_w (and the actor's, by default): a number, a schedule,
-        or ``"lin_<x>"``; under the overshoot bound (``kappa``) it is an upper bound of the step
+    :param learning_rate: step size α_w of the critic's weights, and the actor's α_θ unless
+        ``actor_learning_rate`` is given (the default critic, V = Q(a), has no weight of its own, so
+        there it is the actor's step alone): a number, a schedule, or ``"lin_<x>"``; under the
+        overshoot bound (``kappa``) it is an upper bound of the step
     :param actor_learning_rate: actor step size α_θ (default: ``learning_rate``; the paper's
         configuration takes ~100× the critic's, ``docs/ALGORITHM.md``)
     :param gamma: discount factor γ
@@ -169,6 +172,10 @@ class SelfReflectAC(BaseAlgorithm):
         device: th.device | str = "cpu",
         _init_setup_model: bool = True,
     ) -> None:
+        if isinstance(env, VecEnv) and env.num_envs != 1:  # before SB3's own refusal, which names no reason
+            raise ValueError(
+                f"SelfReflectAC trains on one environment (its traces belong to one episode), got n_envs={env.num_envs}"
+            )
         super().__init__(
             policy,
             env,
@@ -178,19 +185,13 @@ class SelfReflectAC(BaseAlgorithm):
             tensorboard_log=tensorboard_log,
             verbose=verbose,
             device=device,
-            support_multi_env=True,
+            support_multi_env=False,
             seed=seed,
         )
-        if self.env is not None:
-            if not isinstance(self.action_space, spaces.Discrete):
-                raise ValueError(
-                    f"SelfReflectAC needs a Discrete action space (one actor unit per action), got {self.action_space}"
-                )
-            if self.n_envs != 1:
-                raise ValueError(
-                    "SelfReflectAC trains on one environment (its traces belong to one episode), "
-                    f"got n_envs={self.n_envs}"
-                )
+        if self.env is not None and not isinstance(self.action_space, spaces.Discrete):
+            raise ValueError(
+                f"SelfReflectAC needs a Discrete action space (one actor unit per action), got {self.action_space}"
+            )
         self.actor_learning_rate = actor_learning_rate
         self.gamma = gamma
         self.trace_lambda = trace_lambda
@@ -652,7 +653,7 @@ class SelfReflectAC(BaseAlgorithm):
         transitions that bumped into something (one backward sweep, as :meth:`reflect` replays): a
         failed episode still taught where the walls are. Clears its learning traces.
         """
-        self._decide("rewind", int(keep_bumps), bumps_only=True)
+        self._decide("rewind", replay_sweeps=1 if keep_bumps else 0, bumps_only=True)  # one sweep over the bumps
 
     def _replay(self, sweeps: int, bumps_only: bool, target: str = "td") -> None:
         """``sweeps`` backward sweeps over the episode's chain (or its bumps), towards ``target`` (:meth:`reflect`)."""

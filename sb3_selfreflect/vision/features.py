@@ -55,7 +55,7 @@ class DeepNRBFeatures:
     :param seed: seed of the patch sampling and the autoencoder
 
     After :meth:`fit`, :attr:`mean_square_norm` is the mean ‖F‖² over the fitting images: the
-    scale step sizes are set by (see ``sb3_selfreflect.experiments.protocol.actor_learning_rate``).
+    scale step sizes are set by (see :func:`actor_learning_rate` below).
     """
 
     def __init__(
