@@ -2,6 +2,7 @@
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -137,7 +138,7 @@ class SelfReflectionCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        rule = dict(
+        rule: dict[str, Any] = dict(
             rewind_after=rewind_after,
             reflect_after=reflect_after,
             history_window=history_window,
