@@ -27,7 +27,9 @@ def test_a_trial_whose_heartbeat_stops_is_failed_and_queued_again(tmp_path) -> N
     alive = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})
     fail_stale_trials(study)
     assert [t.state for t in study.trials] == [optuna.trial.TrialState.RUNNING] * 2  # not yet stale
-    time.sleep(2.5)
+    # SQLite's clock (CURRENT_TIMESTAMP, which Optuna's heartbeats use) counts whole seconds: beyond
+    # the 2 s grace period by more than one of them, whatever the fractions.
+    time.sleep(3.5)
     storage.record_heartbeat(alive._trial_id)
     fail_stale_trials(study)
     dead_now, alive_now, copy = study.trials
