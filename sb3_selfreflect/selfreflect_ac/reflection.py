@@ -146,7 +146,8 @@ class SelfReflectionCallback(BaseCallback):
             reflect_early_successes=reflect_early_successes,
         )
         if decision_fn is not None:
-            ignored = {name: value for name, value in rule.items() if value != getattr(PaperRule(), name)}
+            defaults = PaperRule()
+            ignored = {name: value for name, value in rule.items() if value != getattr(defaults, name)}
             if ignored:
                 raise ValueError(
                     f"{', '.join(f'{k}={v!r}' for k, v in ignored.items())}: settings of the paper's rule, "
