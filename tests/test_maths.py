@@ -139,6 +139,93 @@ def test_hidden_layer_gradients_match_finite_differences(
         np.testing.assert_allclose(grad.view(-1).numpy(), numeric, rtol=1e-5, atol=1e-9)
 
 
+def autograd_value_gradients(policy: BlendedPolicy, obs: th.Tensor, action: int) -> tuple[float, list[th.Tensor]]:
+    """V(s) and ∇V(s) by autograd through the policy's own modules, the winner's unit masked as the paper says."""
+    features = policy.extract_features(obs, policy.features_extractor)
+    if policy.feature_normalizer is not None:
+        features = policy.feature_normalizer.normalize(features)
+    q = policy.actor_net(features)
+    taken = th.tensor([action])
+    if policy.critic_head == "weighted":
+        mask = th.nn.functional.one_hot(taken, policy.n_actions).to(q)
+        q = q.detach() + mask * (q - q.detach())
+    value = policy.value_from_q(q, taken)[0]
+    params = policy.critic_parameters() + policy.actor_parameters()
+    return value.item(), list(th.autograd.grad(value, params))
+
+
+@pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU, th.nn.Sigmoid])
+@pytest.mark.parametrize("layer_norm", [False, True])
+@pytest.mark.parametrize(
+    ("actor_activation", "critic_activation", "critic_head"),
+    [("linear", "linear", "unit"), ("sigmoid", "sigmoid", "weighted"), ("linear", "sigmoid", "weighted")],
+)
+def test_the_policys_own_gradients_are_autograds_to_the_bit(
+    activation_fn: type[th.nn.Module], layer_norm: bool, actor_activation: str, critic_activation: str, critic_head: str
+) -> None:
+    env = gym.make("CartPole-v1")
+    kwargs = dict(
+        activation_fn=activation_fn,
+        layer_norm=layer_norm,
+        actor_activation=actor_activation,
+        critic_activation=critic_activation,
+        critic_head=critic_head,
+        actor_init_std=0.5,
+    )
+    model = SelfReflectAC("BlendedPolicy", env, seed=3, policy_kwargs=kwargs)
+    model.learn(150)  # feature statistics and weights away from their initial values
+    policy = model.policy
+    assert policy._layers is not None
+    obs = th.as_tensor(np.random.default_rng(4).normal(size=(1, 4)), dtype=th.float32)
+    for action in range(policy.n_actions):
+        q, forward_pass = policy.forward_for_gradients(obs)
+        params = policy.critic_parameters() + policy.actor_parameters()
+        gradients = {param: th.full_like(param, np.nan) for param in params}
+        value = policy.value_gradients(q, forward_pass, action, gradients)
+        want_value, want = autograd_value_gradients(policy, obs, action)
+        assert value == want_value
+        for param, grad in zip(params, want):
+            assert th.equal(gradients[param], grad), tuple(param.shape)
+        assert th.equal(q, policy.actor_net(policy.feature_normalizer.normalize(obs)).detach())
+
+
+class ShiftedPolicy(BlendedPolicy):
+    """A subclass that changes the action values: the policy must not differentiate its parent's."""
+
+    def q_values(self, obs, observe: bool = False) -> th.Tensor:
+        return super().q_values(obs, observe) ** 2
+
+
+@pytest.mark.parametrize("case", ["unknown activation", "subclass"])
+def test_networks_without_a_closed_form_are_differentiated_by_autograd(case: str) -> None:
+    env = gym.make("CartPole-v1")
+    if case == "subclass":
+        model = SelfReflectAC(ShiftedPolicy, env, seed=0)
+    else:
+        model = SelfReflectAC("BlendedPolicy", env, seed=0, policy_kwargs=dict(activation_fn=th.nn.ELU))
+    policy = model.policy
+    assert policy._layers is None
+    obs = th.as_tensor([[0.1, -0.2, 0.03, 0.4]])
+    _, value, _, actor_gradient = model._act_with_gradients(obs, explore=False)
+    q = policy.q_values(obs)
+    action = int(q.argmax())
+    want = th.autograd.grad(policy.value_from_q(q, th.tensor([action]))[0], policy.actor_parameters())
+    np.testing.assert_allclose(actor_gradient.numpy(), th.cat([g.reshape(-1) for g in want]).numpy(), rtol=1e-6)
+    assert value == pytest.approx(policy.value_from_q(q, th.tensor([action])).item())
+
+
+def test_the_average_acts_with_its_own_weights() -> None:
+    # The closed-form forward keeps its layers' tensors as fields: a deep copy (the average) must read its own.
+    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), seed=0, average_share=0.5)
+    model.learn(300)
+    obs = th.as_tensor(np.random.default_rng(0).normal(size=(6, 4)), dtype=th.float32)
+    with th.no_grad():
+        for policy in (model.policy, model.averaged_policy):
+            modules = policy.actor_net(policy.feature_normalizer.normalize(obs))
+            assert th.equal(policy.q_values(obs), modules)
+        assert not th.equal(model.policy.q_values(obs), model.averaged_policy.q_values(obs))
+
+
 @pytest.mark.parametrize(
     ("mode", "beta_rule", "truncate"),
     [

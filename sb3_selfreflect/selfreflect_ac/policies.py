@@ -1,6 +1,7 @@
 """The blended actor-critic network: an actor layer of action values feeding a critic unit."""
 
-from typing import Any, Literal
+from collections.abc import Callable, Mapping
+from typing import Any, Literal, NamedTuple
 
 import torch as th
 from gymnasium import spaces
@@ -17,6 +18,79 @@ ActorActivation = Literal["sigmoid", "linear"]
 ACTOR_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
 CriticHead = Literal["weighted", "unit"]
 CRITIC_HEADS: tuple[str, ...] = ("weighted", "unit")
+
+Activation = Callable[[th.Tensor], th.Tensor]
+# The hidden activations whose gradient the policy writes out itself: the forward function, and the
+# backward from the upstream gradient and the activation's output, by the kernels autograd runs
+# (the same numbers to the bit: a formula of our own rounds differently where the kernel fuses).
+CLOSED_FORM_ACTIVATIONS: dict[type[nn.Module], tuple[Activation, Callable[[th.Tensor, th.Tensor], th.Tensor]]] = {
+    nn.Tanh: (th.tanh, th.ops.aten.tanh_backward),
+    nn.Sigmoid: (th.sigmoid, th.ops.aten.sigmoid_backward),
+    nn.ReLU: (th.relu, lambda grad, out: th.ops.aten.threshold_backward(grad, out, 0)),
+    nn.Identity: (lambda x: x, lambda grad, out: grad),
+}
+ForwardPass = list[th.Tensor]
+"""What :meth:`BlendedPolicy.value_gradients` needs of a forward pass: the actor net's input and each layer's output."""
+
+
+class _Layer(NamedTuple):
+    """
+    One layer of the actor net as the closed-form pass runs it. Its tensors are fields, not captured
+    by a function, so that a deep copy of the policy (the average) refers to the copy's own.
+    """
+
+    kind: Literal["linear", "norm", "activation"]
+    module: nn.Module
+    weight: th.Tensor | None = None
+    bias: th.Tensor | None = None
+
+
+def _closed_form_layers(actor_net: nn.Sequential) -> list[_Layer] | None:
+    """:return: the layers of ``actor_net``, or ``None`` if one of them has no closed-form gradient here"""
+    layers = []
+    for module in actor_net:
+        if isinstance(module, nn.Linear):
+            layers.append(_Layer("linear", module, module.weight, module.bias))
+        elif isinstance(module, nn.LayerNorm) and not module.elementwise_affine:
+            layers.append(_Layer("norm", module))
+        elif type(module) in CLOSED_FORM_ACTIVATIONS:
+            layers.append(_Layer("activation", module))
+        else:
+            return None
+    return layers
+
+
+def _layer_forward(layer: _Layer, x: th.Tensor) -> th.Tensor:
+    if layer.kind == "linear":
+        return nn.functional.linear(x, layer.weight, layer.bias)  # type: ignore[arg-type]
+    if layer.kind == "norm":
+        module: nn.LayerNorm = layer.module  # type: ignore[assignment]
+        return nn.functional.layer_norm(x, module.normalized_shape, None, None, module.eps)
+    return CLOSED_FORM_ACTIVATIONS[type(layer.module)][0](x)
+
+
+def _layer_backward(
+    layer: _Layer,
+    grad: th.Tensor,
+    inputs: th.Tensor,
+    output: th.Tensor,
+    gradients: Mapping[th.Tensor, th.Tensor],
+    need_input_grad: bool,
+) -> th.Tensor:
+    """One layer's backward for a batch of one: its parameters' gradients into ``gradients``, the input's returned."""
+    if layer.kind == "linear":
+        weight: th.Tensor = layer.weight  # type: ignore[assignment]
+        th.mm(grad.t(), inputs, out=gradients[weight])
+        if layer.bias is not None:
+            gradients[layer.bias].copy_(grad[0])
+        return grad.mm(weight) if need_input_grad else grad
+    if layer.kind == "norm":
+        module: nn.LayerNorm = layer.module  # type: ignore[assignment]
+        shape = list(module.normalized_shape)
+        _, mean, rstd = th.ops.aten.native_layer_norm(inputs, shape, None, None, module.eps)
+        mask = [True, False, False]  # the input's gradient only: no affine parameters
+        return th.ops.aten.native_layer_norm_backward(grad, inputs, shape, mean, rstd, None, None, mask)[0]
+    return CLOSED_FORM_ACTIVATIONS[type(layer.module)][1](grad, output)
 
 
 class BlendedPolicy(BasePolicy):
@@ -63,6 +137,13 @@ class BlendedPolicy(BasePolicy):
     :param features_extractor_class: features extractor (default: flatten the observation)
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: divide image observations by 255
+
+    The learning step differentiates V(s) for one state at a time; for a network of linear layers, the
+    activations of :data:`CLOSED_FORM_ACTIVATIONS` and layer norms on a features extractor without
+    parameters (every network this class builds from its own options), the policy writes that
+    gradient out itself, with autograd's formulas: a tenth of the time of an autograd pass on these
+    small networks. Any other module, or a subclass that changes :meth:`q_values` or
+    :meth:`value_from_q`, is differentiated by autograd.
     """
 
     def __init__(
@@ -143,6 +224,9 @@ class BlendedPolicy(BasePolicy):
         if critic_head == "unit":
             self.critic_net.weight.requires_grad_(False)
         self._init_weights()
+        own = type(self).q_values is BlendedPolicy.q_values and type(self).value_from_q is BlendedPolicy.value_from_q
+        extractor_learns = any(True for _ in self.features_extractor.parameters())
+        self._layers = _closed_form_layers(self.actor_net) if own and not extractor_learns else None
 
     def _init_weights(self) -> None:
         actor_layers = [module for module in self.actor_net if isinstance(module, nn.Linear)]
@@ -192,12 +276,86 @@ class BlendedPolicy(BasePolicy):
             standardise them (``normalize_features``; the algorithm does it once per learning step)
         :return: the actor layer's outputs Q, shape (batch, n_actions)
         """
+        features = self._features(obs, observe)
+        if self._layers is None:
+            return self.actor_net(features)
+        # The same operations as the modules' own forward, without a module call per layer.
+        for layer in self._layers:
+            features = _layer_forward(layer, features)
+        return features
+
+    def forward_for_gradients(self, obs: PyTorchObs, observe: bool = False) -> tuple[th.Tensor, ForwardPass]:
+        """
+        The forward pass of one observation that :meth:`value_gradients` differentiates.
+
+        :param obs: a batch of one observation
+        :param observe: as for :meth:`q_values`
+        :return: the Q-values, shape (1, n_actions), and the pass's intermediate values
+        """
+        if self._layers is None:
+            return self.q_values(obs, observe), []
+        with th.no_grad():
+            outputs = [self._features(obs, observe)]
+            for layer in self._layers:
+                outputs.append(_layer_forward(layer, outputs[-1]))
+        return outputs[-1], outputs
+
+    def value_gradients(
+        self,
+        q_values: th.Tensor,
+        forward_pass: ForwardPass,
+        action: int,
+        gradients: Mapping[th.Tensor, th.Tensor],
+    ) -> float:
+        """
+        V(s) with the critic reading ``action``, and ∇V(s) with respect to every learned parameter,
+        written into ``gradients``. The gradient reaches the actor through the unit of the action taken
+        only (the paper: "learning can occur on the winning action only"; the unit head reads that
+        unit alone already).
+
+        :param q_values: the Q-values of :meth:`forward_for_gradients`
+        :param forward_pass: its intermediate values
+        :param action: the action taken
+        :param gradients: for each learned parameter, the tensor of its shape that receives ∂V/∂parameter
+        :return: V(s)
+        """
+        layers = self._layers
+        if layers is None:
+            taken = th.tensor([action], device=q_values.device)
+            if self.critic_head == "weighted":
+                mask = nn.functional.one_hot(taken, self.n_actions).to(q_values)
+                q_values = q_values.detach() + mask * (q_values - q_values.detach())
+            value = self.value_from_q(q_values, taken)[0]
+            for param, grad in zip(gradients, th.autograd.grad(value, list(gradients))):
+                gradients[param].copy_(grad)
+            return float(value.item())
+        weighted = self.critic_head == "weighted"
+        weight = self.critic_net.weight
+        with th.no_grad():
+            # value_from_q's operations, the unit head's gather as a slice.
+            readout = q_values if weighted else q_values[:, action : action + 1]
+            value = nn.functional.linear(readout, weight)
+            grad_z = th.ones_like(value)  # ∂V/∂z of the critic unit's output z
+            if self.critic_activation == "sigmoid":
+                value = th.sigmoid(value)
+                grad_z = th.ops.aten.sigmoid_backward(grad_z, value)
+            if weight.requires_grad:
+                th.mm(grad_z.t(), readout, out=gradients[weight])
+            grad = th.zeros_like(q_values)
+            grad[0, action] = grad_z.mm(weight)[0, action if weighted else 0]
+            for index in range(len(layers) - 1, -1, -1):
+                grad = _layer_backward(
+                    layers[index], grad, forward_pass[index], forward_pass[index + 1], gradients, index > 0
+                )
+        return float(value.item())
+
+    def _features(self, obs: PyTorchObs, observe: bool) -> th.Tensor:
         features = self.extract_features(obs, self.features_extractor)
         if self.feature_normalizer is not None:
             if observe:
                 self.feature_normalizer.update(features[0])
             features = self.feature_normalizer.normalize(features)
-        return self.actor_net(features)
+        return features
 
     def value_from_q(self, q_values: th.Tensor, actions: th.Tensor | None = None) -> th.Tensor:
         """

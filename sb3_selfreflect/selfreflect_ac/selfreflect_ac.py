@@ -22,7 +22,7 @@ from torch import nn
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.common.normalization import RewardScaler
 from sb3_selfreflect.common.schedules import as_schedule
-from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy
+from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy, ForwardPass
 from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, TraceMode
 
 SelfSelfReflectAC = TypeVar("SelfSelfReflectAC", bound="SelfReflectAC")
@@ -55,6 +55,11 @@ def _flat(tensors: Sequence[th.Tensor]) -> th.Tensor:
     return th.cat([t.reshape(-1) for t in tensors]) if tensors else th.zeros(0)
 
 
+def _views(flat: th.Tensor, params: Sequence[nn.Parameter]) -> list[th.Tensor]:
+    """Views of ``flat``, one shaped as each parameter, in order."""
+    return [piece.view_as(param) for param, piece in zip(params, flat.split([param.numel() for param in params]))]
+
+
 def _share_one_tensor(params: list[nn.Parameter]) -> th.Tensor:
     """
     Make the parameters views of one flat tensor, and return it: a step on the whole group is then one
@@ -62,8 +67,8 @@ def _share_one_tensor(params: list[nn.Parameter]) -> th.Tensor:
     (``load_state_dict`` copies), which keeps the views.
     """
     flat = _flat([param.data for param in params])
-    for param, piece in zip(params, flat.split([param.numel() for param in params])):
-        param.data = piece.view_as(param)
+    for param, view in zip(params, _views(flat, params)):
+        param.data = view
     return flat
 
 
@@ -277,6 +282,19 @@ class SelfReflectAC(BaseAlgorithm):
         self._critic_flat = _share_one_tensor(self._critic_params)
         self._actor_flat = _share_one_tensor(self._actor_params)
         n_critic, n_actor = len(self._critic_flat), len(self._actor_flat)
+        # Each step's ∇V(s) and update are written into these, laid out as the flat parameters: a fresh
+        # tensor of the actor's size each step cost an allocation and its page faults.
+        self._critic_gradient, self._actor_gradient = th.zeros_like(self._critic_flat), th.zeros_like(self._actor_flat)
+        self._gradient_views: dict[th.Tensor, th.Tensor] = dict(
+            zip(
+                [*self._critic_params, *self._actor_params],
+                [
+                    *_views(self._critic_gradient, self._critic_params),
+                    *_views(self._actor_gradient, self._actor_params),
+                ],
+            )
+        )
+        self._step_buffers = (th.zeros_like(self._critic_flat), th.zeros_like(self._actor_flat))
         options = (self.trace_mode, self.beta_rule, self.lambda_max, self.device)
         self.critic_trace = EligibilityTrace(n_critic, self.gamma, self.trace_lambda, *options)
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, *options)
@@ -313,7 +331,10 @@ class SelfReflectAC(BaseAlgorithm):
         super().set_parameters(params, exact_match, device)
 
     def _excluded_save_params(self) -> list[str]:
-        derived = ["_critic_params", "_actor_params", "_critic_flat", "_actor_flat", "_averaging", "_obs_cache"]
+        derived = [
+            *("_critic_params", "_actor_params", "_critic_flat", "_actor_flat", "_averaging", "_obs_cache"),
+            *("_critic_gradient", "_actor_gradient", "_gradient_views", "_step_buffers"),
+        ]
         return [*super()._excluded_save_params(), *derived, "_chain"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -493,9 +514,9 @@ class SelfReflectAC(BaseAlgorithm):
     def _act_with_gradients(self, obs_tensor: th.Tensor, explore: bool) -> tuple[int, float, th.Tensor, th.Tensor]:
         """
         Choose the action (ε-greedy if ``explore``, which also adds s to the feature statistics) and take
-        ∇V(s) for both parameter groups in one backward pass.
+        ∇V(s) for both parameter groups (:meth:`_value_and_gradients`).
         """
-        q_values = self.policy.q_values(obs_tensor, observe=explore)
+        q_values, forward_pass = self.policy.forward_for_gradients(obs_tensor, observe=explore)
         if explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
             if self.cut_traces_on_exploration and action != int(self.policy.winners(q_values).item()):
@@ -503,21 +524,17 @@ class SelfReflectAC(BaseAlgorithm):
                 self.actor_trace.reset()
         else:
             action = int(self.policy.winners(q_values).item())
-        return (action, *self._value_and_gradients(q_values, action))
+        return (action, *self._value_and_gradients(q_values, forward_pass, action))
 
-    def _value_and_gradients(self, q_values: th.Tensor, action: int) -> tuple[float, th.Tensor, th.Tensor]:
-        """V(s) with the critic reading ``action``, and ∇V(s) for both parameter groups (one backward pass)."""
-        taken = th.tensor([action], device=q_values.device)
-        if self.policy.critic_head == "weighted":
-            # Same forward values, but the gradient reaches θ through the unit of the action taken
-            # only (the paper: "learning can occur on the winning action only"; the unit head reads
-            # that unit alone already).
-            mask = nn.functional.one_hot(taken, self.policy.n_actions).to(q_values)
-            q_values = q_values.detach() + mask * (q_values - q_values.detach())
-        value = self.policy.value_from_q(q_values, taken)[0]
-        gradients = th.autograd.grad(value, self._critic_params + self._actor_params)
-        n_critic = len(self._critic_params)
-        return float(value.item()), _flat(gradients[:n_critic]), _flat(gradients[n_critic:])
+    def _value_and_gradients(
+        self, q_values: th.Tensor, forward_pass: ForwardPass, action: int
+    ) -> tuple[float, th.Tensor, th.Tensor]:
+        """
+        V(s) with the critic reading ``action``, and ∇V(s) for both parameter groups, flat: the
+        algorithm's own gradient tensors, which the next call overwrites.
+        """
+        value = self.policy.value_gradients(q_values, forward_pass, action, self._gradient_views)
+        return value, self._critic_gradient, self._actor_gradient
 
     def _update(self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float, apply: bool) -> None:
         """
@@ -525,13 +542,14 @@ class SelfReflectAC(BaseAlgorithm):
         ``apply``, to the parameters at once.
         """
         critic_alpha, actor_alpha = self._step_sizes()
+        critic_step, actor_step = self._step_buffers
         self._update_group(
             self.critic_trace, critic_gradient, critic_alpha,
-            self._critic_flat, self.critic_learning_trace, td_error, apply,
+            self._critic_flat, self.critic_learning_trace, critic_step, td_error, apply,
         )  # fmt: skip
         self._update_group(
             self.actor_trace, actor_gradient, actor_alpha,
-            self._actor_flat, self.actor_learning_trace, td_error, apply,
+            self._actor_flat, self.actor_learning_trace, actor_step, td_error, apply,
         )  # fmt: skip
         self._n_updates += 1
         self.logger.record_mean("train/td_error", td_error)
@@ -556,6 +574,7 @@ class SelfReflectAC(BaseAlgorithm):
         alpha: float,
         params: th.Tensor,
         learning_trace: th.Tensor,
+        step: th.Tensor,
         td_error: float,
         apply: bool,
     ) -> None:
@@ -563,11 +582,12 @@ class SelfReflectAC(BaseAlgorithm):
         One parameter group's trace and step; the step goes into its learning trace in place.
 
         :param params: the group's parameters as one flat tensor (:func:`_share_one_tensor`)
+        :param step: the group's tensor that receives the step
         """
         if not len(params):  # the unit head's critic: nothing to learn, and no time spent on it
             return
         e = trace.step(gradient, td_error)
-        step = (self._bounded(alpha, e, gradient) * td_error) * e
+        th.mul(e, self._bounded(alpha, e, gradient) * td_error, out=step)
         if apply:
             params += step
         learning_trace += step
@@ -576,7 +596,8 @@ class SelfReflectAC(BaseAlgorithm):
         """The step size α, shrunk so that α κ ‖e‖₂ ‖∇V(s_t)‖₂ stays ≤ 1 (no bound with ``kappa=None``)."""
         if self.kappa is None:
             return alpha
-        return alpha / max(1.0, alpha * self.kappa * float(trace.norm() * gradient.norm()))
+        norms = th.linalg.vector_norm(trace) * th.linalg.vector_norm(gradient)
+        return alpha / max(1.0, alpha * self.kappa * float(norms))
 
     def _check_finite(self, reward: float, observation: Any, terminal_observation: Any) -> None:
         if not np.isfinite(reward):
@@ -669,7 +690,7 @@ class SelfReflectAC(BaseAlgorithm):
                 returns.append(following)
         for _ in range(sweeps):
             for index, step in enumerate(reversed(steps)):
-                value, *gradients = self._value_and_gradients(self.policy.q_values(step.obs), step.action)
+                value, *gradients = self._value_and_gradients(*self.policy.forward_for_gradients(step.obs), step.action)
                 if target == "return":
                     error = max(returns[index] - value, 0.0)
                 else:
