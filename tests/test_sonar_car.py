@@ -322,6 +322,21 @@ def test_yaml_and_json_map_files(tmp_path) -> None:
 
 
 @pytest.mark.parametrize(
+    ("walls", "message"),
+    [
+        ([[1, 0.5, 1, 3.5]], r"the start \(1.00, 2.00\) m is inside a wall"),
+        ([[5, 0.5, 5, 3.5]], r"the target \(5.00, 2.00\) m is inside a wall"),
+        ([[3, 0, 3, 4]], "the target cannot be reached"),
+    ],
+)
+def test_a_map_file_the_car_cannot_drive_is_refused(tmp_path, walls: list, message: str) -> None:
+    path = tmp_path / "walled.yaml"
+    path.write_text(yaml.safe_dump(dict(size=[6, 4], walls=walls, start=[1, 2, 0], target=[5, 2])))
+    with pytest.raises(ValueError, match=rf"map file .*walled\.yaml: {message}"):
+        gym.make("SonarCar-v0", map=str(path))
+
+
+@pytest.mark.parametrize(
     ("content", "message"),
     [
         ("size: [6, 4]\nstart: [1, 1, 0]\n", "missing 'target'"),

@@ -177,8 +177,14 @@ class SonarCarEnv(gym.Env):
         if map in MAP_FAMILIES:
             first = map_seeds[0] if map_seeds else RANDOM_MAP_SEEDS[0] if map_seed is None else map_seed
             self._build(MAP_FAMILIES[map](first))
+        elif map in BUILTIN_MAPS:
+            self._build(builtin_map(map))
         else:
-            self._build(builtin_map(map) if map in BUILTIN_MAPS else load_map(map))
+            loaded = load_map(map)
+            # A start or target inside a wall would reset into the wall every episode, silently.
+            if problems := loaded.problems(car_radius):
+                raise ValueError(f"map file {map}: " + "; ".join(problems))
+            self._build(loaded)
         self.x, self.y, self.heading = self.car_map.start
         self.target = self.car_map.target
         self._turning = 0.0
