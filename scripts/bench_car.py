@@ -36,7 +36,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-from envs.car.sonar_car import RANDOM_MAP_SEEDS
+from sb3_selfreflect.envs.car.sonar_car import RANDOM_MAP_SEEDS
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, positive_int, report_failures, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,7 +175,7 @@ def train_and_evaluate(
     """
     from stable_baselines3.common.callbacks import BaseCallback
 
-    import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
+    import sb3_selfreflect.envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
 
     entry = effective_entry(algo_file, env_id, env_overrides or {}, hyper_overrides or {})
     model, venv = build(algo, entry, env_id, seed, frame_stack)

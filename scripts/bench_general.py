@@ -143,7 +143,7 @@ def run_one(
     import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
-    import envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
+    import sb3_selfreflect.envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
 
     th.set_num_threads(1)
     task = TASKS[task_name]

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.evaluation import evaluate_policy
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import PaperRule, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 from sb3_selfreflect.experiments.sweep import positive_int
 

@@ -31,8 +31,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-import envs  # noqa: F401  (registers VisualHoming-v0)
-from envs.homing.visual_homing import VisualHomingEnv
+import sb3_selfreflect.envs  # noqa: F401  (registers VisualHoming-v0)
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments.sweep import positive_int
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HomeTest

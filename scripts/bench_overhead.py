@@ -17,7 +17,7 @@ import gymnasium as gym
 import torch as th
 from stable_baselines3 import A2C
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 from sb3_selfreflect.experiments.results import add_result_arguments, publish
 from sb3_selfreflect.experiments.sweep import positive_int

@@ -21,7 +21,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.monitor import Monitor
 
-import envs  # noqa: F401  (registers VisualHoming-v0)
+import sb3_selfreflect.envs  # noqa: F401  (registers VisualHoming-v0)
 from sb3_selfreflect import SelfReflectAC
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
 

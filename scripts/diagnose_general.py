@@ -15,7 +15,7 @@ import torch as th
 from bench_general import TASKS, greedy_rate
 from stable_baselines3.common.callbacks import BaseCallback
 
-import envs  # noqa: F401  (registers GridHoming-v0)
+import sb3_selfreflect.envs  # noqa: F401  (registers GridHoming-v0)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
 
 

@@ -28,8 +28,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-import envs  # noqa: F401  (registers the ids)
-from envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.simulated import FeatureFit, explore

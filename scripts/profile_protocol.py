@@ -16,8 +16,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from envs.homing.diff_drive import DiffDriveRobot
-from envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.envs.homing.diff_drive import DiffDriveRobot
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments import protocol
 from sb3_selfreflect.experiments.protocol import EpisodeRecorder, ProtocolConfig, run_protocol
 from sb3_selfreflect.experiments.results import add_result_arguments, publish

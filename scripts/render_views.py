@@ -12,8 +12,8 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
-import envs  # noqa: F401  (registers the ids)
-from envs.homing.visual_homing import VisualHomingEnv
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 
 
 def enlarge(image: np.ndarray, factor: int = 2) -> np.ndarray:

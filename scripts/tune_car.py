@@ -105,7 +105,7 @@ def sample(trial: optuna.Trial, algo: str, steps: int | None, env_overrides: dic
 
 
 def objective(trial: optuna.Trial, algo: str, seeds: int, steps: int | None, env_overrides: dict[str, Any]) -> float:
-    import envs  # noqa: F401  (registers the ids)
+    import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 
     env_id = SPACES[algo].env_id
     entry = sample(trial, algo, steps, env_overrides)

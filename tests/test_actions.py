@@ -2,8 +2,16 @@
 
 import numpy as np
 
-from envs.actions import ACTION_NAMES, FORWARD, FORWARD_SHARE, TURN_LEFT, TURN_RIGHT, action_name, exploration_action
-from envs.nxt.robot import DEFAULT_ACTIONS
+from sb3_selfreflect.envs.actions import (
+    ACTION_NAMES,
+    FORWARD,
+    FORWARD_SHARE,
+    TURN_LEFT,
+    TURN_RIGHT,
+    action_name,
+    exploration_action,
+)
+from sb3_selfreflect.envs.nxt.robot import DEFAULT_ACTIONS
 
 
 def test_names_and_ids_agree() -> None:

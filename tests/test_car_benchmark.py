@@ -6,7 +6,7 @@ import optuna
 import pytest
 from rl_zoo3.utils import linear_schedule
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
@@ -40,7 +40,7 @@ def test_the_recurrent_ppo_space_builds_what_it_samples(scripts) -> None:
 
 
 def test_a_curriculum_trains_shallow_and_the_held_out_maps_keep_their_depth(scripts) -> None:
-    from envs.car.car_maps import u_trap_map
+    from sb3_selfreflect.envs.car.car_maps import u_trap_map
 
     bench_car, _ = scripts
     kwargs = {"approach_reward": 0.1, "depth_curriculum": 50}

@@ -16,8 +16,8 @@ import pytest
 from stable_baselines3 import A2C
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from envs.car.car_maps import builtin_map, load_map, save_png
-from envs.car.sonar_car import SonarCarEnv
+from sb3_selfreflect.envs.car.car_maps import builtin_map, load_map, save_png
+from sb3_selfreflect.envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
 from sb3_selfreflect.studio.car_studio import CarStudio, StudioError, offered_models
 from sb3_selfreflect.studio.server import CarStudioServer

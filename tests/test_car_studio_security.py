@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 from stable_baselines3 import A2C
 
-from envs.car.car_maps import MAX_MAP_PARTS, builtin_map, encode_png
-from envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.common.checkpoints import save_atomically, write_atomically
+from sb3_selfreflect.envs.car.car_maps import MAX_MAP_PARTS, builtin_map, encode_png
+from sb3_selfreflect.envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.studio.car_studio import CarStudio, offered_models
 from sb3_selfreflect.studio.server import CarStudioServer
 from tests.local_servers import free_port

@@ -3,7 +3,7 @@
 import gymnasium as gym
 import pytest
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, save_atomically, write_atomically
 

@@ -6,9 +6,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import envs  # noqa: F401  (registers the ids)
-from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
-from envs.grid.grid_homing import GridHomingEnv
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_selfreflect.envs.grid.grid_homing import GridHomingEnv
 
 NORTH, EAST, SOUTH, WEST = range(4)
 

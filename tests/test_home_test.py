@@ -144,7 +144,7 @@ def test_a_threshold_outside_the_unit_interval_is_refused(threshold: float) -> N
 def test_the_identification_stage_calibrates_on_near_miss_views_inside_no_wall(tmp_path: Path) -> None:
     import gymnasium as gym
 
-    import envs  # noqa: F401  (registers VisualHoming-v0)
+    import sb3_selfreflect.envs  # noqa: F401  (registers VisualHoming-v0)
     from sb3_selfreflect.vision.simulated import (
         FeatureFit,
         SimulatedVisualGoalWrapper,

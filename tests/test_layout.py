@@ -1,10 +1,12 @@
-"""The package's layers (envs → library → vision → experiments) and its one source of defaults."""
+"""The package's layers (worlds → library → vision → experiments), how it installs, and its one source of defaults."""
 
 import ast
 import importlib.util
 import inspect
+import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import pytest
@@ -19,8 +21,12 @@ from sb3_selfreflect.experiments.zoo import ZOO_KEYS
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "sb3_selfreflect"
 # What each part may not import. The library is common/ and selfreflect_ac/.
+WORLDS = PACKAGE / "envs"
 FORBIDDEN = {
-    ROOT / "envs": ("sb3_selfreflect",),
+    # The worlds know nothing of the learning: any RL library may use them.
+    WORLDS: tuple(
+        f"sb3_selfreflect.{part}" for part in ("common", "selfreflect_ac", "vision", "experiments", "studio")
+    ),
     PACKAGE / "common": ("sb3_selfreflect.selfreflect_ac", "sb3_selfreflect.vision", "sb3_selfreflect.experiments"),
     PACKAGE / "selfreflect_ac": ("sb3_selfreflect.vision", "sb3_selfreflect.experiments"),
     PACKAGE / "vision": ("sb3_selfreflect.selfreflect_ac", "sb3_selfreflect.experiments"),
@@ -47,29 +53,70 @@ def test_each_layer_imports_only_the_layers_below_it(folder: Path) -> None:
         for module in imported_modules(path):
             for forbidden in FORBIDDEN[folder]:
                 assert not (module == forbidden or module.startswith(forbidden + ".")), f"{path.name} imports {module}"
-            if folder != ROOT / "envs":  # inside the package, the top-level module would import itself
-                assert module != "sb3_selfreflect", f"{path.name} imports the top-level package"
-            if folder.name in ("common", "selfreflect_ac") and module.startswith("envs"):
-                assert module == "envs.actions", f"the library imports a world: {path.name} imports {module}"
+            assert module != "sb3_selfreflect", f"{path.name} imports the top-level package"
+            if folder.name in ("common", "selfreflect_ac") and module.startswith("sb3_selfreflect.envs"):
+                assert module == "sb3_selfreflect.envs.actions", (
+                    f"the library imports a world: {path.name} imports {module}"
+                )
 
 
 def test_no_grab_bag_modules() -> None:
-    names = {path.name for path in [*PACKAGE.rglob("*.py"), *(ROOT / "envs").rglob("*.py")]}
+    names = {path.name for path in PACKAGE.rglob("*.py")}
     assert not names & {"utils.py", "helpers.py", "misc.py", "common.py"}
 
 
 def test_the_worlds_do_not_import_the_hardware_link() -> None:
-    # A new world is a folder of envs/ and a register() call; none of them loads nxt-python.
+    # A new world is a folder of sb3_selfreflect/envs/ and a register() call; none of them loads nxt-python.
     for package in ("homing", "car", "grid"):
-        for path in (ROOT / "envs" / package).rglob("*.py"):
+        for path in (WORLDS / package).rglob("*.py"):
             for module in imported_modules(path):
-                assert not module.startswith(("envs.nxt", "nxt")), f"{path.relative_to(ROOT)} imports {module}"
+                link = module.startswith(("sb3_selfreflect.envs.nxt", "nxt"))
+                assert not link, f"{path.relative_to(ROOT)} imports {module}"
     loaded = subprocess.run(
-        [sys.executable, "-c", "import sys, envs; print(' '.join(sorted(sys.modules)))"],
+        [sys.executable, "-c", "import sys, sb3_selfreflect.envs; print(' '.join(sorted(sys.modules)))"],
         capture_output=True, text=True, check=True, cwd=ROOT,
     ).stdout.split()  # fmt: skip
-    assert not [m for m in loaded if m.startswith(("envs.nxt", "nxt"))], "importing envs loads the robot's link"
-    assert {"envs.homing.visual_homing", "envs.car.sonar_car", "envs.grid.grid_homing"} <= set(loaded)
+    link = [m for m in loaded if m.startswith(("sb3_selfreflect.envs.nxt", "nxt"))]
+    assert not link, "importing the worlds loads the robot's link"
+    worlds = {
+        f"sb3_selfreflect.envs.{world}" for world in ("homing.visual_homing", "car.sonar_car", "grid.grid_homing")
+    }
+    assert worlds <= set(loaded)
+
+
+def test_the_worlds_make_from_a_bare_interpreter_by_module_and_id() -> None:
+    # Gymnasium's "module:Env-v0" imports the module that registers the id: no import beforehand.
+    code = (
+        "import gymnasium as gym; "
+        "env = gym.make('sb3_selfreflect.envs:GridHoming-v0'); print(type(env.unwrapped).__module__)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    assert out.strip() == "sb3_selfreflect.envs.grid.grid_homing"
+
+
+def test_the_wheel_installs_no_top_level_package_but_its_own(tmp_path: Path) -> None:
+    # A package named like another project's (a bare "envs") would collide in site-packages.
+    source = tmp_path / "source"
+    shutil.copytree(PACKAGE, source / "sb3_selfreflect", ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("setup.cfg", "pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, source / name)
+    command = [
+        sys.executable,
+        "-m",
+        "pip",
+        "wheel",
+        "--no-deps",
+        "--no-build-isolation",
+        "-q",
+        "-w",
+        "dist",
+        str(source),
+    ]
+    subprocess.run(command, check=True, cwd=tmp_path, capture_output=True)
+    names = zipfile.ZipFile(next((tmp_path / "dist").glob("*.whl"))).namelist()
+    assert {name.split("/")[0] for name in names if ".dist-info/" not in name} == {"sb3_selfreflect"}
+    assert "sb3_selfreflect/envs/homing/visual_homing.py" in names
+    assert "sb3_selfreflect/studio/static/index.html" in names
 
 
 def constructor_defaults(cls: type) -> dict:
@@ -132,4 +179,4 @@ def test_no_trained_model_or_weights_are_kept_in_the_repository() -> None:
 
 def test_every_subpackage_has_a_layer_rule() -> None:
     subpackages = {path.parent for path in PACKAGE.glob("*/__init__.py")}
-    assert subpackages == set(FORBIDDEN) - {ROOT / "envs"}
+    assert subpackages == set(FORBIDDEN)

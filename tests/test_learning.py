@@ -9,7 +9,7 @@ from gymnasium.wrappers import TimeLimit
 from helpers import Corridor
 from stable_baselines3.common.evaluation import evaluate_policy
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
 pytestmark = pytest.mark.slow

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import envs  # noqa: F401  (registers the ids)
-from envs.nxt.protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream
-from envs.nxt.twin import DigitalTwin, TwinBrick
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.nxt.protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream
+from sb3_selfreflect.envs.nxt.twin import DigitalTwin, TwinBrick
 
 # (type, opcode, fixed body length) of telegrams nxt-python sends, and the two variable ones.
 FIXED = [(0x80, 0x03, 4), (0x80, 0x04, 10), (0x00, 0x04, 10), (0x80, 0x05, 3), (0x00, 0x06, 1), (0x00, 0x07, 1)]

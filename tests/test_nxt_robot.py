@@ -20,14 +20,14 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
-import envs  # noqa: F401  (registers the ids)
-from envs.homing.reflex import Reflex
-from envs.nxt.frame_grabber import CameraError
-from envs.nxt.link import NXTLink, RobotLinkError, SensorError
-from envs.nxt.robot import NXTRobotVecEnv, RobotReflex
-from envs.nxt.transition_log import read_log
-from envs.nxt.twin import DigitalTwin
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.envs.homing.reflex import Reflex
+from sb3_selfreflect.envs.nxt.frame_grabber import CameraError
+from sb3_selfreflect.envs.nxt.link import NXTLink, RobotLinkError, SensorError
+from sb3_selfreflect.envs.nxt.robot import NXTRobotVecEnv, RobotReflex
+from sb3_selfreflect.envs.nxt.transition_log import read_log
+from sb3_selfreflect.envs.nxt.twin import DigitalTwin
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HomeTest
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features
@@ -483,7 +483,15 @@ def test_twin_runs_from_the_command_line() -> None:
             probe.bind(("127.0.0.1", 0))
             ports.append(probe.getsockname()[1])
     process = subprocess.Popen(
-        [sys.executable, "-m", "envs.nxt.twin", "--nxt-port", str(ports[0]), "--camera-port", str(ports[1])],
+        [
+            sys.executable,
+            "-m",
+            "sb3_selfreflect.envs.nxt.twin",
+            "--nxt-port",
+            str(ports[0]),
+            "--camera-port",
+            str(ports[1]),
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

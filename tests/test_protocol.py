@@ -15,9 +15,9 @@ import yaml
 from stable_baselines3.common.monitor import Monitor
 from tqdm import tqdm
 
-from envs.homing.reflex import Reflex
-from envs.homing.visual_homing import shows_home_poster
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
+from sb3_selfreflect.envs.homing.reflex import Reflex
+from sb3_selfreflect.envs.homing.visual_homing import shows_home_poster
 from sb3_selfreflect.experiments.protocol import (
     ProtocolConfig,
     cooldown,

@@ -7,7 +7,7 @@ import torch as th
 from helpers import ScriptedFeatureEnv
 from stable_baselines3 import A2C
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import EpisodeRecord, PaperRule, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
 
@@ -116,15 +116,22 @@ def episode_env(steps: int = 6) -> ScriptedFeatureEnv:
     return ScriptedFeatureEnv(rng.uniform(0, 1, (steps + 1, 4)), rng.uniform(-0.2, 0.5, steps))
 
 
-def model_on(env: gym.Env, paper: bool = True, **kwargs) -> SelfReflectAC:
-    """SelfReflectAC in the paper's configuration (or with the defaults) and exact greedy actions."""
+def model_on(
+    env: gym.Env, paper: bool = True, learning: bool = True, cooldown_traces: bool = False, **kwargs
+) -> SelfReflectAC:
+    """
+    SelfReflectAC in the paper's configuration (or with the defaults) and exact greedy actions;
+    ``learning`` and ``cooldown_traces`` set its two switches.
+    """
     common = dict(exploration_initial_eps=0.0, exploration_final_eps=0.0, seed=0, **kwargs)
-    if not paper:
-        return SelfReflectAC("BlendedPolicy", env, **common)
-    hyperparameters = paper_hyperparameters(
-        learning_rate=0.8, actor_learning_rate=5.0, policy_kwargs=dict(actor_init_std=0.3)
-    )
-    return SelfReflectAC("BlendedPolicy", env, **{**hyperparameters, **common})
+    if paper:
+        hyperparameters = paper_hyperparameters(
+            learning_rate=0.8, actor_learning_rate=5.0, policy_kwargs=dict(actor_init_std=0.3)
+        )
+        common = {**hyperparameters, **common}
+    model = SelfReflectAC("BlendedPolicy", env, **common)
+    model.learning_enabled, model.cooldown_learning_traces = learning, cooldown_traces
+    return model
 
 
 def flat(params: list[th.nn.Parameter]) -> np.ndarray:
@@ -232,7 +239,7 @@ def test_callback_refuses_other_algorithms() -> None:
 
 
 def test_cool_down_episodes_are_recorded_but_never_decided() -> None:
-    model = model_on(episode_env(), learning_enabled=False)
+    model = model_on(episode_env(), learning=False)
     start = parameters(model)
     model.learn(12, callback=SelfReflectionCallback(decision_fn=lambda e, past: "reflect"))
     assert [e.learned for e in model.episode_history] == [False, False]
@@ -249,7 +256,7 @@ def test_reflect_after_keeps_the_first_episodes_unreflected() -> None:
 
 
 def test_a_cool_down_episode_with_kept_traces_can_be_reflected_on_not_rewound() -> None:
-    model = model_on(episode_env(), learning_enabled=False, cooldown_learning_traces=True)
+    model = model_on(episode_env(), learning=False, cooldown_traces=True)
     start = parameters(model)
     model.learn(6)
     assert np.array_equal(parameters(model), start), "a cool-down applies nothing"
@@ -262,7 +269,7 @@ def test_a_cool_down_episode_with_kept_traces_can_be_reflected_on_not_rewound() 
         parameters(model)[: learned.numel()], start[: learned.numel()] + learned.numpy(), atol=1e-6
     )
     # The callback reflects on it when its rule says so, and never rewinds it.
-    model = model_on(episode_env(), learning_enabled=False, cooldown_learning_traces=True)
+    model = model_on(episode_env(), learning=False, cooldown_traces=True)
     model.learn(12, callback=SelfReflectionCallback(decision_fn=lambda e, past: "rewind" if e.index else "reflect"))
     assert [e.decision for e in model.episode_history] == ["reflect", None]
 

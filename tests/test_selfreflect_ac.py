@@ -1,6 +1,7 @@
 """SelfReflectAC as an SB3 algorithm: runs, callbacks, logging, save/load, bad input."""
 
 import csv
+import inspect
 import warnings
 
 import gymnasium as gym
@@ -16,7 +17,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-import envs  # noqa: F401  (registers the ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import BlendedPolicy, SelfReflectAC, SelfReflectionCallback, paper_hyperparameters
 
 GRID = dict(step_reward=0.07)
@@ -140,7 +141,8 @@ def test_terminated_does_not_bootstrap_but_truncated_does() -> None:
 
 
 def test_success_comes_from_is_success_when_present() -> None:
-    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, learning_enabled=False)
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
+    model.learning_enabled = False
     model.learn(250)
     assert [e.success for e in model.episode_history] == [False, False]
     assert all(e.truncated and e.length == 100 for e in model.episode_history)
@@ -150,7 +152,8 @@ def test_success_comes_from_is_success_when_present() -> None:
 
 
 def test_learning_disabled_changes_nothing_and_acts_greedily() -> None:
-    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, exploration_initial_eps=1.0, learning_enabled=False)
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, exploration_initial_eps=1.0)
+    model.learning_enabled = False
     before = parameters(model)
     model.learn(200)
     np.testing.assert_array_equal(parameters(model), before)
@@ -235,6 +238,19 @@ def test_predict_acts_with_the_polynomial_decay_average_of_the_learning_policy()
     np.testing.assert_array_equal(policy_state(model.averaged_policy), cooled)
     paper = SelfReflectAC("BlendedPolicy", grid(), **paper_hyperparameters())
     assert paper.averaged_policy is None and paper.acting_policy is paper.policy
+
+
+def test_the_learning_switches_are_saved_attributes_not_hyperparameters(tmp_path) -> None:
+    # As SB3's DQN: no more than 26 constructor parameters; the switches between learn() calls are state.
+    assert len(inspect.signature(SelfReflectAC.__init__).parameters) - 1 <= 26
+    with pytest.raises(TypeError, match="learning_enabled"):
+        SelfReflectAC("BlendedPolicy", grid(), learning_enabled=False)
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
+    assert model.learning_enabled and not model.cooldown_learning_traces
+    model.learning_enabled, model.cooldown_learning_traces = False, True
+    model.save(tmp_path / "cooling.zip")
+    loaded = SelfReflectAC.load(tmp_path / "cooling.zip", env=grid())
+    assert not loaded.learning_enabled and loaded.cooldown_learning_traces
 
 
 def test_a_model_saved_without_an_average_starts_it_from_its_policy(tmp_path) -> None:

@@ -10,9 +10,18 @@ import yaml
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import envs  # noqa: F401  (registers the ids)
-from envs.car.car_maps import BUILTIN_MAPS, GRID, CarMap, load_map, random_map, save_png, u_trap_map, u_trap_of
-from envs.car.sonar_car import SonarCarEnv
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.car.car_maps import (
+    BUILTIN_MAPS,
+    GRID,
+    CarMap,
+    load_map,
+    random_map,
+    save_png,
+    u_trap_map,
+    u_trap_of,
+)
+from sb3_selfreflect.envs.car.sonar_car import SonarCarEnv
 
 
 @pytest.mark.parametrize("name", [*BUILTIN_MAPS, "random"])

@@ -8,8 +8,8 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from helpers import WIDE_WORLD
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import envs  # noqa: F401  (registers the ids)
-from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import HomeTest
 from sb3_selfreflect.vision.patch_autoencoder import PatchAutoencoder, sample_patches

@@ -7,12 +7,12 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from helpers import WIDE_WORLD
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-import envs  # noqa: F401  (registers the ids)
-from envs.actions import FORWARD
-from envs.homing.diff_drive import DiffDriveRobot
-from envs.homing.oracle import circle_hits_rects, geodesic_field, interior_rects
-from envs.homing.reflex import Reflex, clearance, obstacle_bearing
-from envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
+import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.envs.actions import FORWARD
+from sb3_selfreflect.envs.homing.diff_drive import DiffDriveRobot
+from sb3_selfreflect.envs.homing.oracle import circle_hits_rects, geodesic_field, interior_rects
+from sb3_selfreflect.envs.homing.reflex import Reflex, clearance, obstacle_bearing
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 
 NOISE_FREE = dict(distance_noise=0.0, turn_noise=0.0, drift_noise=0.0)
 

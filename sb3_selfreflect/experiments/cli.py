@@ -161,7 +161,7 @@ COMMANDS: dict[str, tuple[Callable[[], None], list[str]]] = {
 OWN_COMMANDS: dict[str, str] = {
     "paper": "sb3_selfreflect.experiments.paper",
     "robot": "sb3_selfreflect.experiments.robot",
-    "twin": "envs.nxt.twin",
+    "twin": "sb3_selfreflect.envs.nxt.twin",
     "car-studio": "sb3_selfreflect.studio.server",
 }
 

@@ -11,9 +11,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from envs.actions import FORWARD
-from envs.homing.oracle import shortest_actions
-from envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.envs.actions import FORWARD
+from sb3_selfreflect.envs.homing.oracle import shortest_actions
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
 

@@ -20,11 +20,11 @@ from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEp
 from stable_baselines3.common.monitor import Monitor
 from tqdm import tqdm
 
-import envs  # noqa: F401  (registers VisualHoming-v0)
-from envs.homing.visual_homing import VisualHomingEnv
+import sb3_selfreflect.envs  # noqa: F401  (registers VisualHoming-v0)
 from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.common.threads import torch_threads
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate

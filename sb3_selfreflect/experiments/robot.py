@@ -27,11 +27,11 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
-from envs.actions import exploration_action
-from envs.homing.reflex import Reflex
-from envs.nxt.link import NXTLink
-from envs.nxt.robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
 from sb3_selfreflect.common.checkpoints import AtomicCheckpointCallback, write_atomically
+from sb3_selfreflect.envs.actions import exploration_action
+from sb3_selfreflect.envs.homing.reflex import Reflex
+from sb3_selfreflect.envs.nxt.link import NXTLink
+from sb3_selfreflect.envs.nxt.robot import BUMP_SENSORS, ActionSpec, NXTRobotVecEnv, RobotReflex
 from sb3_selfreflect.experiments.protocol import REFLECTION_PRESET, protocol_hyperparameters
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
 from sb3_selfreflect.vision.features import DeepNRBFeatures
@@ -103,7 +103,7 @@ def home_view_prompts(views: tuple[ViewPlaces, ...] = HOME_VIEWS) -> list[str]:
 
 def record_exploration(env: NXTRobotVecEnv, steps: int, seed: int = 0) -> np.ndarray:
     """
-    The exploratory run: the exploration walk (:func:`envs.actions.exploration_action`).
+    The exploratory run: the exploration walk (:func:`sb3_selfreflect.envs.actions.exploration_action`).
 
     :return: (steps + 1, H, W, 3) uint8
     """

@@ -136,7 +136,7 @@ def run_sweep(
         (JSON-serialisable). A module-level function of an importable module or of the script run
         (Ray sends a script's functions by value, a forked pool inherits them). On Ray it runs in a
         fresh process that ran none of the script's imports, so it imports what it needs itself,
-        e.g. ``import envs`` to register the environment ids
+        e.g. ``import sb3_selfreflect.envs`` to register the environment ids
     :param jobs: the jobs; their keys must be unique
     :param out: the results directory; on a cluster, one every node can write and read (a shared
         file system), since each job writes its own result

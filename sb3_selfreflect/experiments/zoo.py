@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 import optuna
 from rl_zoo3 import exp_manager, hyperparams_opt, utils
 
-import envs  # noqa: F401  (registers the environment ids)
+import sb3_selfreflect.envs  # noqa: F401  (registers the environment ids)
 from sb3_selfreflect.experiments.studies import StudyOptions, fail_stale_trials, is_database_url, study_storage
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 

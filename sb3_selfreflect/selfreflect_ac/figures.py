@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from envs.actions import action_name
 from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.envs.actions import action_name
 from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy
 
 

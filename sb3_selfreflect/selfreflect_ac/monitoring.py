@@ -6,7 +6,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, HParam, Image
 
-from envs.actions import action_name
+from sb3_selfreflect.envs.actions import action_name
 from sb3_selfreflect.selfreflect_ac import figures
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 

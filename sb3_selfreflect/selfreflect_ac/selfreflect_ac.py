@@ -125,11 +125,6 @@ class SelfReflectAC(BaseAlgorithm):
         (Shamir & Zhang, 2013), which averages out the noise that one-sample updates carry in a
         stochastic world. Learning, reflection and rewind change the learning parameters only; the
         average follows them. ``None``: :meth:`predict` acts with the learning parameters (the paper)
-    :param learning_enabled: learn online; ``False`` is the paper's cool-down: greedy actions, no
-        updates, no reflection, episodes still recorded
-    :param cooldown_learning_traces: with ``learning_enabled=False``, still compute each step's
-        update into the learning traces without applying it, so that a cool-down episode can be
-        reflected on (the paper reflected on its episode 31); such an episode cannot be rewound
     :param success_key: the ``info`` key that tells, at an episode's end, whether it succeeded (SB3's
         ``"is_success"``); when absent, or with ``None``, success is "terminated, not truncated"
         (a simulated world's ``is_success`` is ground truth the robot would not have)
@@ -140,6 +135,15 @@ class SelfReflectAC(BaseAlgorithm):
     :param seed: seed of the random generators
     :param device: torch device; the network is small, the CPU is fastest
     :param _init_setup_model: build the network at creation
+
+    Two switches between calls of :meth:`learn` are attributes, not hyperparameters (saved with
+    the model):
+
+    :ivar learning_enabled: learn online (``True`` at creation); ``False`` is the paper's cool-down
+        inside :meth:`learn`: greedy actions, no updates, no reflection, episodes still recorded
+    :ivar cooldown_learning_traces: with ``learning_enabled = False``, still compute each step's
+        update into the learning traces without applying it, so that a cool-down episode can be
+        reflected on (the paper reflected on its episode 31); such an episode cannot be rewound
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"BlendedPolicy": BlendedPolicy}
@@ -166,8 +170,6 @@ class SelfReflectAC(BaseAlgorithm):
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.05,
         average_share: float | None = 0.05,
-        learning_enabled: bool = True,
-        cooldown_learning_traces: bool = False,
         success_key: str | None = "is_success",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -212,8 +214,8 @@ class SelfReflectAC(BaseAlgorithm):
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.average_share = average_share
-        self.learning_enabled = learning_enabled
-        self.cooldown_learning_traces = cooldown_learning_traces
+        self.learning_enabled = True
+        self.cooldown_learning_traces = False
         self.success_key = success_key
         self.exploration_rate = exploration_initial_eps
         self.episode_history: list[EpisodeRecord] = []

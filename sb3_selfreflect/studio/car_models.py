@@ -25,7 +25,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper,
 
 from sb3_selfreflect.common.checkpoints import save_atomically, write_atomically
 
-CAR_ENTRY_POINT = "envs.car.sonar_car:SonarCarEnv"
+CAR_ENTRY_POINT = "sb3_selfreflect.envs.car.sonar_car:SonarCarEnv"
 
 
 @dataclass

@@ -24,7 +24,8 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from envs.car.car_maps import (
+from sb3_selfreflect.common.checkpoints import write_atomically
+from sb3_selfreflect.envs.car.car_maps import (
     BUILTIN_MAPS,
     MAP_SUFFIXES,
     MAX_MAP_BYTES,
@@ -34,8 +35,7 @@ from envs.car.car_maps import (
     parse_map,
     read_map_file,
 )
-from envs.car.sonar_car import SonarCarEnv
-from sb3_selfreflect.common.checkpoints import write_atomically
+from sb3_selfreflect.envs.car.sonar_car import SonarCarEnv
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
 
 # SonarCarEnv's own default, read from its signature (a model's env_kwargs may set another).

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-from envs.mjpeg_server import MJPEGServer
+from sb3_selfreflect.envs.mjpeg_server import MJPEGServer
 from sb3_selfreflect.studio.access import Access, is_loopback
 from sb3_selfreflect.studio.car_studio import CarStudio, StudioError, offered_models
 

@@ -10,8 +10,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from envs.actions import exploration_action
-from envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.envs.actions import exploration_action
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.home_test import (
     HOME_VIEWS,
@@ -77,7 +77,7 @@ def explore(
     world: VisualHomingEnv, n_images: int, rng: np.random.Generator, walk: int = 20
 ) -> tuple[np.ndarray, np.ndarray]:
     """
-    The exploratory run: the exploration walk (:func:`envs.actions.exploration_action`), the
+    The exploratory run: the exploration walk (:func:`sb3_selfreflect.envs.actions.exploration_action`), the
     robot being put down at a random free place every ``walk`` steps, as a person would carry it
     around so that the images cover the whole arena.
 

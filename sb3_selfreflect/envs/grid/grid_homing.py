@@ -7,7 +7,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_selfreflect.envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 
 DEFAULT_LAYOUT: tuple[str, ...] = (
     "G....",

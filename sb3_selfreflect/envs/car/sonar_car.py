@@ -10,9 +10,9 @@ import numpy as np
 import pybullet as p
 from gymnasium import spaces
 
-from envs.bullet import direct_client
-from envs.car.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map, u_trap_map
-from envs.topdown import TopDownCanvas
+from sb3_selfreflect.envs.bullet import direct_client
+from sb3_selfreflect.envs.car.car_maps import BUILTIN_MAPS, GRID, CarMap, builtin_map, load_map, random_map, u_trap_map
+from sb3_selfreflect.envs.topdown import TopDownCanvas
 
 WALL_MODES: tuple[str, ...] = ("slow", "block")
 # Training draws random maps from these seeds; held-out evaluation maps use seeds from the top of the range.
@@ -57,11 +57,11 @@ class SonarCarEnv(gym.Env):
     The map's start pose. Maps: ``"open"``, ``"obstacles"``, ``"corridor"``, ``"u_trap"`` (the
     article's Fig. 9, one fixed layout), the families ``"random"`` (walls and sand) and
     ``"random_u_trap"`` (a U of random size, position and orientation open toward the start, the
-    target behind its bottom, and up to two other walls: :func:`envs.car.car_maps.u_trap_map`; the id
+    target behind its bottom, and up to two other walls: :func:`sb3_selfreflect.envs.car.car_maps.u_trap_map`; the id
     ``SonarCarUTrap-v0``, which blocks at walls), a new seeded map of the family each reset, drawn
     from seeds in ``RANDOM_MAP_SEEDS`` (``map_seed`` fixes one; ``map_seeds`` goes through the
     given ones in turn, one an episode, as an evaluation on held-out maps does), or the path of a
-    ``.yaml``/``.json``/``.png`` file (see :func:`envs.car.car_maps.load_map`).
+    ``.yaml``/``.json``/``.png`` file (see :func:`sb3_selfreflect.envs.car.car_maps.load_map`).
     ``depth_curriculum=N``: when ``"random_u_trap"`` draws a new map each reset, the U's depth grows
     over this env's first N episodes from a quarter of the drawn depth to all of it (``u_trap_map``'s
     ``depth_scale``), so the first traps are shallow; on any other map, and on the one of a fixed

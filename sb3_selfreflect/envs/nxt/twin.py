@@ -3,7 +3,7 @@ The digital twin: the VisualHoming robot in PyBullet served as a LEGO NXT brick 
 nxt-server TCP protocol, with its camera as an MJPEG stream, so that nxt-python's own client and
 ``cv2.VideoCapture`` drive it exactly as they would drive the real robot.
 
-    python -m envs.nxt.twin --nxt-port 2727 --camera-port 8000
+    python -m sb3_selfreflect.envs.nxt.twin --nxt-port 2727 --camera-port 8000
 """
 
 import argparse
@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from envs.homing.reflex import clearance
-from envs.homing.visual_homing import VisualHomingEnv
-from envs.mjpeg_server import MJPEGServer
-from envs.nxt.protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream, reply, wants_reply
+from sb3_selfreflect.envs.homing.reflex import clearance
+from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.envs.mjpeg_server import MJPEGServer
+from sb3_selfreflect.envs.nxt.protocol import CLOSE, HANDSHAKE, ProtocolError, TelegramStream, reply, wants_reply
 
 # NXT output ports A, B, C = 0, 1, 2; input ports 1-4 = 0-3.
 LEFT, RIGHT = 1, 2

@@ -6,13 +6,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.actions import FORWARD, TURN_LEFT
-from envs.bullet import direct_client
-from envs.homing.arena import ArenaSpec, build_arena, make_arena
-from envs.homing.diff_drive import DiffDriveRobot, RobotSpec
-from envs.homing.oracle import Motion, geodesic_field, shortest_actions
-from envs.homing.reflex import DEFAULT_REFLEX, Reflex
-from envs.topdown import TopDownCanvas
+from sb3_selfreflect.envs.actions import FORWARD, TURN_LEFT
+from sb3_selfreflect.envs.bullet import direct_client
+from sb3_selfreflect.envs.homing.arena import ArenaSpec, build_arena, make_arena
+from sb3_selfreflect.envs.homing.diff_drive import DiffDriveRobot, RobotSpec
+from sb3_selfreflect.envs.homing.oracle import Motion, geodesic_field, shortest_actions
+from sb3_selfreflect.envs.homing.reflex import DEFAULT_REFLEX, Reflex
+from sb3_selfreflect.envs.topdown import TopDownCanvas
 
 
 def shows_home_poster(image: np.ndarray, min_pixels: int = 20) -> bool:
@@ -52,7 +52,7 @@ class VisualHomingEnv(gym.Env):
     shadows), 160×120 by default.
 
     ## Reactive behaviour
-    The robot's reflex (§II-F of the paper, :class:`envs.homing.reflex.Reflex`): when an action runs it
+    The robot's reflex (§II-F of the paper, :class:`sb3_selfreflect.envs.homing.reflex.Reflex`): when an action runs it
     into a wall or the barrier, it backs off ``reflex.backoff`` metres and turns ``reflex.turn``
     degrees (to a side chosen by ``reflex.side``) within the same step, with the same loose
     mechanics as the actions. Without it (``reflex=None``) a blocked forward step leaves the robot

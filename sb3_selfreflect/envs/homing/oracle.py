@@ -11,8 +11,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
-from envs.homing.arena import ArenaSpec
+from sb3_selfreflect.envs.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_selfreflect.envs.homing.arena import ArenaSpec
 
 
 def interior_rects(spec: ArenaSpec) -> np.ndarray:
@@ -127,7 +127,7 @@ def shortest_actions(
     quantum: float = 0.02,
 ) -> list[int] | None:
     """
-    Breadth-first search over the poses the noise-free actions reach (:mod:`envs.actions`),
+    Breadth-first search over the poses the noise-free actions reach (:mod:`sb3_selfreflect.envs.actions`),
     checking each forward move along its whole length. Poses closer than ``quantum`` metres and
     1° are merged; each kept pose is reached exactly by its action sequence.
 

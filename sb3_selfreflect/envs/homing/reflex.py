@@ -1,8 +1,8 @@
 """
 The robot's reactive behaviour (*Self-reflective Deep Reinforcement Learning*, §II-F): when a move
 runs it into something, it backs off and turns away before it takes its next action. Shared by the
-simulated world (:class:`envs.homing.visual_homing.VisualHomingEnv`) and the real robot
-(:class:`envs.nxt.robot.NXTRobotVecEnv`).
+simulated world (:class:`sb3_selfreflect.envs.homing.visual_homing.VisualHomingEnv`) and the real robot
+(:class:`sb3_selfreflect.envs.nxt.robot.NXTRobotVecEnv`).
 """
 
 import math

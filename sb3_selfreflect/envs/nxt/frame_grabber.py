@@ -55,7 +55,7 @@ class LatestFrameGrabber:
                     self.reconnects += 1
                     self._stop.wait(self.retry_seconds)
                     continue
-                # The MJPEG server (envs/mjpeg_server.py) sends its latest frame to a new viewer at
+                # The MJPEG server (sb3_selfreflect/envs/mjpeg_server.py) sends its latest frame to a new viewer at
                 # once: after a reconnect that frame may be the one a frozen camera sent last.
                 replay = self._frame is not None
             ok, frame = capture.read()

@@ -13,10 +13,10 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from envs.homing.reflex import DEFAULT_REFLEX, Reflex
-from envs.nxt.frame_grabber import LatestFrameGrabber
-from envs.nxt.link import NXTLink, RobotLinkError, SensorError
-from envs.nxt.transition_log import TransitionLog
+from sb3_selfreflect.envs.homing.reflex import DEFAULT_REFLEX, Reflex
+from sb3_selfreflect.envs.nxt.frame_grabber import LatestFrameGrabber
+from sb3_selfreflect.envs.nxt.link import NXTLink, RobotLinkError, SensorError
+from sb3_selfreflect.envs.nxt.transition_log import TransitionLog
 
 RESET_WAITS: tuple[str, ...] = ("touch", "enter", "none")
 BUMP_SENSORS: tuple[str, ...] = ("touch", "ultrasonic")
@@ -42,7 +42,7 @@ class ActionSpec:
 
 
 # Forward 0.25 m (512 wheel degrees), turns 45° (96 degrees each wheel) on an NXT base with 56 mm
-# wheels and a 12 cm track (the twin's), indexed by the ids of envs.actions. By tachometer: a timed
+# wheels and a 12 cm track (the twin's), indexed by the ids of sb3_selfreflect.envs.actions. By tachometer: a timed
 # motion grows with the host's latency, a limit is kept by the brick.
 DEFAULT_ACTIONS: tuple[ActionSpec, ...] = (
     ActionSpec(60, 60, degrees=512),  # FORWARD
@@ -55,7 +55,7 @@ DEFAULT_ACTIONS: tuple[ActionSpec, ...] = (
 class RobotReflex:
     """
     The robot's reactive behaviour on the brick: the sensor that feels a bump, and the wheel
-    motions that carry out a :class:`~envs.homing.reflex.Reflex` (by tachometer, so that they do not
+    motions that carry out a :class:`~sb3_selfreflect.envs.homing.reflex.Reflex` (by tachometer, so that they do not
     depend on the battery).
 
     :param reflex: back-off, turn and side rule: ``"random"`` (a coin) or ``"freer"`` (after backing
@@ -168,7 +168,7 @@ class NXTRobotVecEnv(VecEnv):
     ``info["collided"]`` (the goal's reactive cost is charged to that action) and
     ``info["reflex"]`` (+1 left, −1 right, 0: it did not fire) say what happened. A bump sensor
     with no valid reading, or a bumper still pressed after backing off, is a
-    :class:`~envs.nxt.link.SensorError` (the motors stopped first).
+    :class:`~sb3_selfreflect.envs.nxt.link.SensorError` (the motors stopped first).
 
     ## Rewards and episode end
     Without a goal the reward is 0 and episodes end at ``max_episode_steps``; with one (e.g. the
