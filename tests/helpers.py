@@ -1,5 +1,7 @@
 """Test worlds and an independent numpy reference of the SelfReflectAC step."""
 
+import zipfile
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -242,3 +244,10 @@ class Corridor(gym.Env):
             "per_step": 1.0,
         }[self.convention]
         return self.cell, reward, pit or goal, False, {"is_success": goal or None}
+
+
+def rewritten(source: Path, target: Path, member: str, content: bytes) -> None:
+    """Copy the model archive ``source`` to ``target`` with ``member`` replaced by ``content``."""
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w") as copy:
+        for name in original.namelist():
+            copy.writestr(name, content if name == member else original.read(name))

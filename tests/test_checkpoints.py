@@ -2,6 +2,7 @@
 
 import gymnasium as gym
 import pytest
+from helpers import rewritten
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect import SelfReflectAC
@@ -51,3 +52,18 @@ def test_a_crash_while_writing_a_file_keeps_the_previous_one(tmp_path, monkeypat
         write_atomically(path, '{"a": 2}')
     assert path.read_text() == '{"a": 1}'
     assert sorted(p.name for p in path.parent.iterdir()) == ["result.json"]  # no temporary left behind
+
+
+@pytest.mark.parametrize("member", ["policy.pth", "pytorch_variables.pth"])
+def test_a_model_with_a_file_torch_cannot_read_is_a_clear_error(tmp_path, member: str) -> None:
+    model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0"), seed=0)
+    model.save(tmp_path / "good.zip")
+    rewritten(tmp_path / "good.zip", tmp_path / "bad.zip", member, b"not a torch state")
+    with pytest.raises(
+        ValueError, match=r"cannot load the model .*bad\.zip: one of its files is not a saved torch state"
+    ):
+        SelfReflectAC.load(tmp_path / "bad.zip")
+    (tmp_path / "cut.zip").write_bytes((tmp_path / "good.zip").read_bytes()[:300])
+    with pytest.raises(ValueError, match=r"cut\.zip"):
+        SelfReflectAC.load(tmp_path / "cut.zip")
+    assert SelfReflectAC.load(tmp_path / "good.zip").num_timesteps == 0

@@ -16,6 +16,7 @@ import optuna
 import pytest
 import torch as th
 import yaml
+from helpers import rewritten
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,6 +76,25 @@ def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
     )
     assert enjoy.returncode == 0, enjoy.stderr[-2000:]
     assert "GridHoming-v0.zip" in enjoy.stdout
+    # A damaged model: one line that names it, no traceback.
+    good = model.with_name("good.zip")
+    model.rename(good)
+    rewritten(good, model, "policy.pth", b"not a torch state")
+    damaged = cli(
+        "enjoy",
+        "--algo",
+        "selfreflect_ac",
+        "--env",
+        "GridHoming-v0",
+        "-f",
+        "logs",
+        "-n",
+        "5",
+        "--no-render",
+        cwd=tmp_path,
+    )
+    assert damaged.returncode == 2 and "Traceback" not in damaged.stderr, damaged.stderr[-2000:]
+    assert "error: ValueError: cannot load the model" in damaged.stderr and "GridHoming-v0.zip" in damaged.stderr
 
 
 def test_train_a2c_sonar_car_then_record_a_video_and_evaluate_with_its_normalisation(tmp_path) -> None:

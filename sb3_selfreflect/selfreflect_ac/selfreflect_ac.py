@@ -1,6 +1,9 @@
 """SelfReflectAC: the self-reflective blended actor-critic, trained online with two eligibility traces."""
 
 import copy
+import io
+import pathlib
+import pickle
 import sys
 import time
 import warnings
@@ -310,6 +313,30 @@ class SelfReflectAC(BaseAlgorithm):
                 if average.is_floating_point():
                     self._averaging[0].append(average)
                     self._averaging[1].append(online)
+
+    @classmethod
+    def load(
+        cls: type[SelfSelfReflectAC],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfSelfReflectAC:
+        """
+        SB3's, but a damaged archive, or one with a member torch cannot read (a ``policy.pth`` that is
+        no saved state), is a ``ValueError`` that names the file; torch's own message would advise
+        ``weights_only=False``, which runs whatever code such a file holds.
+        """
+        try:
+            return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        except (pickle.UnpicklingError, EOFError) as error:
+            raise ValueError(
+                f"cannot load the model {path}: one of its files is not a saved torch state (damaged, or not "
+                f"written by SB3's save): {type(error).__name__}"
+            ) from error
 
     def set_parameters(
         self,
