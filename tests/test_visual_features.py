@@ -216,7 +216,9 @@ def test_bad_images_and_settings(model) -> None:
 
 
 def test_visual_reward_rule() -> None:
-    rule = VisualReward(step_reward=0.07, turn_cost=0.02, reactive_cost=0.03, approach_reward=0.02, goal_reward=1.0)
+    rule = VisualReward(
+        step_reward=0.07, turn_reward=-0.02, reactive_reward=-0.03, approach_reward=0.02, goal_reward=1.0
+    )
     assert rule(0.5, 0.4, FORWARD, None, bumped=False, home=False) == pytest.approx(0.07)
     assert rule(0.5, 0.4, TURN_LEFT, FORWARD, bumped=False, home=False) == pytest.approx(0.05)
     assert rule(0.5, 0.4, TURN_LEFT, TURN_RIGHT, bumped=False, home=False) == pytest.approx(0.02)  # undoing a turn
@@ -277,7 +279,7 @@ def test_wrapper_can_observe_bumps(world, model) -> None:
     observation, reward, _, _, info = env.step(FORWARD)
     assert info["collided"] and info["reflex"] and observation[-1] == 1.0, "it reached the wall"
     rule = env.goal.reward
-    assert reward == pytest.approx(rule.step_reward - rule.reactive_cost), "the bump is charged to forward"
+    assert reward == pytest.approx(rule.step_reward + rule.reactive_reward), "the bump is charged to forward"
     assert np.abs(observation[:-1] - before[:-1]).max() > 0.05, "the reflex turned it: the view changed"
     observation, _, _, _, info = env.step(TURN_LEFT)
     assert not info["collided"] and observation[-1] == 0.0
@@ -291,7 +293,7 @@ def test_wrapper_ends_the_episode_when_the_agent_thinks_it_is_home(world, model)
     _, reward, terminated, _, info = env.step(TURN_LEFT)  # now facing the poster
     assert terminated and info["visual_home"] and info["deep_nrb"] >= 0.97 and info["is_success"]
     rule = env.goal.reward
-    assert reward == pytest.approx(rule.step_reward - rule.turn_cost + rule.approach_reward + 0.5)
+    assert reward == pytest.approx(rule.step_reward + rule.turn_reward + rule.approach_reward + 0.5)
 
 
 def test_wrapper_rejects_worlds_it_cannot_use(model) -> None:

@@ -24,12 +24,13 @@ SIGMOID_CRITIC_REWARD: dict[str, float] = dict(step_reward=0.07)
 @dataclass(frozen=True)
 class VisualReward:
     """
-    The paper's reward mix (§II.F and its ref. [14]), computed from DeepNRB: every step costs time
-    (``step_reward`` < 0), and from there:
+    The paper's reward mix (§II.F and its ref. [14]), computed from DeepNRB. Every term is added,
+    a cost as a negative reward (the worlds' convention: ``VisualHoming-v0``'s ``turn_reward``,
+    ``bump_reward``): every step costs time (``step_reward`` < 0), and from there:
 
-    - ``turn_cost`` for a turn (turning costs more than going straight);
-    - ``reactive_cost`` for reactive behaviour: bumping into something (when the world reports
-      ``info["collided"]``) or a turn that undoes the previous one (dithering);
+    - ``turn_reward`` (< 0) for a turn (turning costs more than going straight);
+    - ``reactive_reward`` (< 0) for reactive behaviour: bumping into something (when the world
+      reports ``info["collided"]``) or a turn that undoes the previous one (dithering);
     - ``approach_reward`` for a step that raises DeepNRB while it is above ``approach_threshold``;
     - ``goal_reward`` on arriving: when the home test says home, which ends the episode.
 
@@ -37,16 +38,16 @@ class VisualReward:
     :param step_reward: reward of every step; a sigmoid critic, which cannot represent negative
         returns, needs it shifted to (1 − γ) c > 0 (:data:`SIGMOID_CRITIC_REWARD`, ``docs/ALGORITHM.md``,
         "Scales")
-    :param turn_cost: subtracted for a turn
-    :param reactive_cost: subtracted for a bump or a turn undoing the previous one
+    :param turn_reward: added for a turn
+    :param reactive_reward: added for a bump or a turn undoing the previous one
     :param approach_reward: added for an approaching step
     :param goal_reward: added on arriving
     """
 
     approach_threshold: float = 0.75
     step_reward: float = -0.01
-    turn_cost: float = 0.04
-    reactive_cost: float = 0.03
+    turn_reward: float = -0.04
+    reactive_reward: float = -0.03
     approach_reward: float = 0.02
     goal_reward: float = 1.0
 
@@ -66,8 +67,8 @@ class VisualReward:
         """
         turning = action != FORWARD
         undoing = turning and previous_action is not None and {action, previous_action} == {TURN_LEFT, TURN_RIGHT}
-        reward = self.step_reward - (self.turn_cost if turning else 0.0)
-        reward -= self.reactive_cost if (bumped or undoing) else 0.0
+        reward = self.step_reward + (self.turn_reward if turning else 0.0)
+        reward += self.reactive_reward if (bumped or undoing) else 0.0
         if nrb >= self.approach_threshold and nrb > previous_nrb:
             reward += self.approach_reward
         if home:
