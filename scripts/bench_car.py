@@ -34,12 +34,14 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import yaml
 
 from sb3_selfreflect.envs.car.sonar_car import RANDOM_MAP_SEEDS
+from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, positive_int, report_failures, run_sweep
+from sb3_selfreflect.experiments.zoo import build_model, effective_entry, evaluate_on_maps, zoo_entry
 
 ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "zoo_configs"
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
 SECTIONS = ("speed", "held_out", "u_family")
 MAX_EPISODE_STEPS = 400  # both ids' truncation: a path of 401 points ran out of time
@@ -49,84 +51,6 @@ U_FAMILY: dict[str, tuple[str, str, int | None]] = {
     "A2C, 4 stacked frames": ("a2c", "a2c.yml", 4),
     "RecurrentPPO": ("ppo_lstm", "ppo_lstm.yml", None),
 }
-
-
-def zoo_entry(algo_file: str, env_id: str) -> dict[str, Any]:
-    """The rl-zoo3 hyperparameters of ``env_id`` in ``zoo_configs/<algo_file>``."""
-    return dict(yaml.safe_load((ROOT / "zoo_configs" / algo_file).read_text())[env_id])
-
-
-def effective_entry(
-    algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]
-) -> dict[str, Any]:
-    """The zoo entry with the command line's world (``env_kwargs``) and hyperparameter overrides."""
-    entry = zoo_entry(algo_file, env_id)
-    entry["env_kwargs"] = {**(entry.get("env_kwargs") or {}), **env_overrides}
-    entry.update(hyper_overrides)
-    return entry
-
-
-def build(algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack: int | None = None):
-    """An SB3 model and its (normalised, frame-stacked) training VecEnv, as rl-zoo3 would build them."""
-    import torch as th
-    from rl_zoo3.utils import linear_schedule
-    from sb3_contrib import RecurrentPPO
-    from stable_baselines3 import A2C
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
-
-    th.set_num_threads(1)
-    entry = dict(entry)
-    env_kwargs = entry.pop("env_kwargs", None) or {}
-    entry.pop("n_timesteps", None)
-    frame_stack = entry.pop("frame_stack", frame_stack)
-    venv = make_vec_env(env_id, n_envs=entry.pop("n_envs", 1), seed=seed, env_kwargs=env_kwargs)
-    if entry.pop("normalize", False):
-        venv = VecNormalize(venv, gamma=entry.get("gamma", 0.99))
-    if frame_stack:
-        venv = VecFrameStack(venv, frame_stack)
-    if "policy_kwargs" in entry:
-        entry["policy_kwargs"] = eval(entry["policy_kwargs"], {"nn": th.nn})
-    if isinstance(entry.get("learning_rate"), str):  # rl-zoo3's "lin_<initial>": linear to zero
-        schedule, _, initial = entry["learning_rate"].partition("_")
-        if schedule != "lin":
-            raise ValueError(f"learning_rate={entry['learning_rate']!r}: a number or rl-zoo3's 'lin_<initial>'")
-        entry["learning_rate"] = linear_schedule(float(initial))
-    algorithm = {"a2c": A2C, "ppo_lstm": RecurrentPPO}[algo]
-    return algorithm(env=venv, seed=seed, device="cpu", **entry), venv
-
-
-def evaluate(
-    model, venv, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int], deterministic: bool = True
-) -> tuple[float, list]:
-    """
-    Success, one episode per map, through the training pipeline with its normalisation frozen (and
-    its frame stack, and the policy's memory, reset per map); ``deterministic=False`` samples the
-    actions, as rl-zoo3's ``enjoy --stochastic`` does (``enjoy`` alone acts deterministically, but on
-    Atari and MiniGrid).
-    """
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecFrameStack, VecNormalize, unwrap_vec_normalize
-
-    normalize = unwrap_vec_normalize(venv)
-    successes, paths = [], []
-    for map_seed in map_seeds:
-        env = DummyVecEnv([lambda seed=map_seed: gym.make(env_id, **{**env_kwargs, "map_seed": seed})])
-        if normalize is not None:
-            env = VecNormalize(env, training=False, norm_reward=False, clip_obs=normalize.clip_obs)
-            env.obs_rms = normalize.obs_rms
-        if isinstance(venv, VecFrameStack):
-            env = VecFrameStack(env, venv.stacked_obs.n_stack)
-        env.seed(0)
-        obs = env.reset()
-        state, start, path, done = None, np.ones(1, bool), [env.get_attr("car_map")[0].start[:2]], False
-        while not done:
-            action, state = model.predict(obs, state=state, episode_start=start, deterministic=deterministic)
-            obs, _, dones, infos = env.step(action)
-            start, done = dones, bool(dones[0])
-            path.append(infos[0]["position"])
-        successes.append(bool(infos[0]["is_success"]))
-        paths.append(path)
-    return float(np.mean(successes)), paths
 
 
 def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int], seed: int) -> float:
@@ -173,12 +97,15 @@ def train_and_evaluate(
     :return: the run: final ``success`` and ``paths``, the training episodes' success ``curve``
         and the ``held_out_curve`` as (steps, success) pairs
     """
+    import torch as th
     from stable_baselines3.common.callbacks import BaseCallback
 
     import sb3_selfreflect.envs  # noqa: F401  (a Ray worker runs none of this script's imports: register the ids here)
 
-    entry = effective_entry(algo_file, env_id, env_overrides or {}, hyper_overrides or {})
-    model, venv = build(algo, entry, env_id, seed, frame_stack)
+    th.set_num_threads(1)  # a job a core: the sweep runs them side by side
+
+    entry = effective_entry(CONFIGS / algo_file, env_id, env_overrides or {}, hyper_overrides or {})
+    model, venv = build_model(algo, entry, env_id, seed, frame_stack)
     env_kwargs = entry.get("env_kwargs") or {}
     curve: list[tuple[int, float]] = []
     held_out_curve: list[tuple[int, float]] = []
@@ -192,7 +119,7 @@ def train_and_evaluate(
                     curve.append((self.num_timesteps, float(info["is_success"])))
             if curve_every and self.num_timesteps >= curve_every * (len(held_out_curve) + 1):
                 start = time.perf_counter()
-                held_out = evaluate(model, venv, env_id, env_kwargs, map_seeds, deterministic=True)[0]
+                held_out = evaluate_on_maps(model, venv, env_id, env_kwargs, map_seeds, deterministic=True)[0]
                 held_out_curve.append((self.num_timesteps, held_out))
                 evaluating += time.perf_counter() - start
             return True
@@ -201,7 +128,7 @@ def train_and_evaluate(
     start = time.perf_counter()
     model.learn(steps, callback=Curves())
     seconds = time.perf_counter() - start - evaluating
-    success, paths = evaluate(model, venv, env_id, env_kwargs, map_seeds, deterministic)
+    success, paths = evaluate_on_maps(model, venv, env_id, env_kwargs, map_seeds, deterministic)
     return dict(
         variant=variant, env_id=env_id, algo=algo, seed=seed, steps=steps, success=success,
         seconds=seconds, curve=curve, held_out_curve=held_out_curve, paths=paths, maps=map_seeds,
@@ -226,10 +153,13 @@ def raw_speed(steps: int, repeats: int, car_map: str = "obstacles") -> list[floa
 
 
 def a2c_wall_clock(repeats: int) -> list[float]:
-    entry = zoo_entry("a2c.yml", "SonarCar-v0")
+    import torch as th
+
+    th.set_num_threads(1)
+    entry = zoo_entry(CONFIGS / "a2c.yml", "SonarCar-v0")
     times = []
     for seed in range(repeats):
-        model, _ = build("a2c", entry, "SonarCar-v0", seed)
+        model, _ = build_model("a2c", entry, "SonarCar-v0", seed)
         start = time.perf_counter()
         model.learn(10_000)
         times.append(time.perf_counter() - start)
@@ -282,7 +212,7 @@ def held_out_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> bool:
 
 def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
-    entry = zoo_entry(U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
+    entry = zoo_entry(CONFIGS / U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
     kwargs = {**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]}
     env = gym.make(run["env_id"], **kwargs, render_mode="rgb_array")
     env.reset(seed=0)
@@ -360,25 +290,7 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
 
 def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]) -> str:
     """A short digest of the entry a job trains with, so results of another configuration never mix in."""
-    return digest(effective_entry(algo_file, env_id, env_overrides, hyper_overrides))
-
-
-def key_values(items: list[str]) -> dict[str, Any]:
-    """
-    ``KEY=VALUE`` arguments as a dict, each value read as YAML (``true``, ``[0, 90]``), and a string
-    that is a number as the number (YAML 1.1 reads ``3e-4`` and ``1e5`` as strings).
-    """
-
-    def read(text: str) -> Any:
-        value = yaml.safe_load(text)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                return value
-        return value
-
-    return {key: read(value) for key, value in (item.split("=", 1) for item in items)}
+    return digest(effective_entry(CONFIGS / algo_file, env_id, env_overrides, hyper_overrides))
 
 
 def parser() -> argparse.ArgumentParser:
@@ -466,7 +378,7 @@ def main() -> None:
         mine = [r for r in runs if r["env_id"] == env_id]
         if not mine:
             continue
-        entry = zoo_entry("a2c.yml", env_id)
+        entry = zoo_entry(CONFIGS / "a2c.yml", env_id)
         walk = [reference_success("random", env_id, entry.get("env_kwargs") or {}, HELD_OUT, seed) for seed in range(3)]
         steer = reference_success("steer", env_id, entry.get("env_kwargs") or {}, HELD_OUT, 0)
         record[f"{env_id}_references"] = dict(random=walk, steer=steer)

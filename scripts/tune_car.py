@@ -24,22 +24,26 @@ import argparse
 import sys
 from collections.abc import Callable
 from multiprocessing import Process
+from pathlib import Path
 from typing import Any, NamedTuple
 
-import bench_car
 import numpy as np
 import optuna
 
 # Heartbeats: a killed worker's trial is failed and run again (docs/SCALING.md).
+from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.studies import fail_stale_trials, study_storage
 from sb3_selfreflect.experiments.sweep import positive_int
+from sb3_selfreflect.experiments.zoo import build_model, evaluate_on_maps, zoo_entry
+
+CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
 
 VALIDATION = [900_000 + i for i in range(20)]
 
 
 def sample_a2c(trial: optuna.Trial) -> dict[str, Any]:
     """An a2c.yml ``SonarCar-v0`` entry with the sampled hyperparameters."""
-    entry = bench_car.zoo_entry("a2c.yml", "SonarCar-v0")
+    entry = zoo_entry(CONFIGS / "a2c.yml", "SonarCar-v0")
     entry.update(
         n_steps=trial.suggest_categorical("n_steps", [4, 5, 8, 16]),
         gamma=1 - trial.suggest_float("one_minus_gamma", 0.005, 0.1, log=True),
@@ -56,7 +60,7 @@ def sample_a2c(trial: optuna.Trial) -> dict[str, Any]:
 
 def sample_ppo_lstm(trial: optuna.Trial) -> dict[str, Any]:
     """A ppo_lstm.yml ``SonarCarUTrap-v0`` entry with the sampled hyperparameters and shaping."""
-    entry = bench_car.zoo_entry("ppo_lstm.yml", "SonarCarUTrap-v0")
+    entry = zoo_entry(CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0")
     n_envs = trial.suggest_categorical("n_envs", [8, 16])
     n_steps = trial.suggest_categorical("n_steps", [32, 64, 128, 256])
     learning_rate = trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True)
@@ -105,15 +109,18 @@ def sample(trial: optuna.Trial, algo: str, steps: int | None, env_overrides: dic
 
 
 def objective(trial: optuna.Trial, algo: str, seeds: int, steps: int | None, env_overrides: dict[str, Any]) -> float:
+    import torch as th
+
     import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 
+    th.set_num_threads(1)  # a worker a core: the workers train side by side
     env_id = SPACES[algo].env_id
     entry = sample(trial, algo, steps, env_overrides)
     successes = []
     for seed in range(seeds):
-        model, venv = bench_car.build(algo, entry, env_id, seed)
+        model, venv = build_model(algo, entry, env_id, seed)
         model.learn(int(entry["n_timesteps"]))
-        success, _ = bench_car.evaluate(model, venv, env_id, entry["env_kwargs"], VALIDATION)
+        success, _ = evaluate_on_maps(model, venv, env_id, entry["env_kwargs"], VALIDATION)
         successes.append(success)
         trial.set_user_attr("successes", successes)
         trial.report(min(successes), seed)
@@ -153,13 +160,13 @@ def main() -> None:
     parser.add_argument("--study-name", default=None, help="default: a2c_sonar_car_reliable or ppo_lstm_u_trap")
     args = parser.parse_args()
     args.study_name = args.study_name or SPACES[args.algo].study_name
-    env_overrides = bench_car.key_values(args.env)
+    env_overrides = key_values(args.env)
     print(f"command: python {' '.join(sys.argv)}", flush=True)
     study = optuna.create_study(
         storage=study_storage(args.storage), study_name=args.study_name, direction="maximize", load_if_exists=True
     )
     if args.enqueue:
-        study.enqueue_trial(bench_car.key_values(args.enqueue))
+        study.enqueue_trial(key_values(args.enqueue))
     share = np.array_split(np.arange(args.trials), args.workers)
     workers = [Process(target=work, args=(args, len(part), index, env_overrides)) for index, part in enumerate(share)]
     for worker in workers:

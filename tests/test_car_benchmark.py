@@ -1,4 +1,4 @@
-"""scripts/bench_car.py and scripts/tune_car.py: the models and held-out worlds they build for the car."""
+"""The car's zoo entries as models (``experiments.zoo``), and scripts/bench_car.py and tune_car.py around them."""
 
 from pathlib import Path
 
@@ -7,8 +7,10 @@ import pytest
 from rl_zoo3.utils import linear_schedule
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
+from sb3_selfreflect.experiments.zoo import build_model, evaluate_on_maps, zoo_entry
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+CONFIGS = SCRIPTS.parent / "zoo_configs"
 
 
 @pytest.fixture
@@ -21,7 +23,7 @@ def scripts(monkeypatch):
 
 
 def test_the_recurrent_ppo_space_builds_what_it_samples(scripts) -> None:
-    bench_car, tune_car = scripts
+    _, tune_car = scripts
     params = dict(
         n_envs=8, n_steps=32, learning_rate=1e-3, lr_schedule="linear", shaping=0.05, n_minibatches=2, n_epochs=2,
         one_minus_gamma=0.02, gae_lambda=0.9, ent_coef=1e-3, lstm_hidden_size=32, n_lstm_layers=2,
@@ -29,7 +31,7 @@ def test_the_recurrent_ppo_space_builds_what_it_samples(scripts) -> None:
     entry = tune_car.sample(optuna.trial.FixedTrial(params), "ppo_lstm", 1000, {"observe_turning": True})
     assert entry["env_kwargs"] == {"approach_reward": 0.05, "life_penalty": -0.1, "observe_turning": True}
     assert entry["n_timesteps"] == 1000 and entry["learning_rate"] == "lin_0.001"
-    model, venv = bench_car.build("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
+    model, venv = build_model("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
     assert model.batch_size == 128 and model.n_steps == 32 and venv.num_envs == 8 and model.gamma == 0.98
     lstm = model.policy.lstm_actor
     assert (lstm.hidden_size, lstm.num_layers) == (32, 2) and venv.observation_space.shape == (5,)
@@ -39,15 +41,14 @@ def test_the_recurrent_ppo_space_builds_what_it_samples(scripts) -> None:
     assert model.lr_schedule(0.5) == pytest.approx(5e-4)
 
 
-def test_a_curriculum_trains_shallow_and_the_held_out_maps_keep_their_depth(scripts) -> None:
+def test_a_curriculum_trains_shallow_and_the_held_out_maps_keep_their_depth() -> None:
     from sb3_selfreflect.envs.car.car_maps import u_trap_map
 
-    bench_car, _ = scripts
     kwargs = {"approach_reward": 0.1, "depth_curriculum": 50}
-    entry = {**bench_car.zoo_entry("a2c.yml", "SonarCarUTrap-v0"), "env_kwargs": kwargs, "n_envs": 2}
-    model, venv = bench_car.build("a2c", entry, "SonarCarUTrap-v0", seed=0)
+    entry = {**zoo_entry(CONFIGS / "a2c.yml", "SonarCarUTrap-v0"), "env_kwargs": kwargs, "n_envs": 2}
+    model, venv = build_model("a2c", entry, "SonarCarUTrap-v0", seed=0)
     assert venv.get_attr("depth_curriculum") == [50, 50]
-    success, paths = bench_car.evaluate(model, venv, "SonarCarUTrap-v0", kwargs, [1_000_003, 1_000_004])
+    success, paths = evaluate_on_maps(model, venv, "SonarCarUTrap-v0", kwargs, [1_000_003, 1_000_004])
     assert 0.0 <= success <= 1.0 and len(paths) == 2
     # The evaluation drove the full-depth held-out map: its start is the family's start of that seed.
     assert tuple(paths[0][0]) == pytest.approx(u_trap_map(1_000_003).start[:2])
@@ -94,10 +95,14 @@ def test_a_held_out_curve_leaves_the_training_as_it_was(scripts, tmp_path) -> No
     assert not bench_car.held_out_curves([plain], Figure().subplots(), "U")
 
 
-def test_command_line_values_read_as_yaml_with_numbers_as_numbers(scripts) -> None:
-    bench_car, _ = scripts
-    values = bench_car.key_values(["lr=3e-4", "n=1e5", "steps=2048", "on=true", "angles=[0, 90]", "policy=dict(a=1)"])
-    assert values == {"lr": 3e-4, "n": 1e5, "steps": 2048, "on": True, "angles": [0, 90], "policy": "dict(a=1)"}
-    entry = {**bench_car.zoo_entry("ppo_lstm.yml", "SonarCarUTrap-v0"), "learning_rate": "3e-4"}
-    with pytest.raises(ValueError, match=r"learning_rate='3e-4': a number or rl-zoo3's 'lin_<initial>'"):
-        bench_car.build("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
+def test_an_entry_with_a_bad_rate_or_keywords_is_refused_by_name() -> None:
+    entry = {**zoo_entry(CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0"), "learning_rate": "3e-4"}
+    with pytest.raises(ValueError, match=r"learning_rate='3e-4': expected a number, a callable or 'lin_"):
+        build_model("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
+    entry = {**zoo_entry(CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0"), "policy_kwargs": "dict(x=__import__('os'))"}
+    with pytest.raises(ValueError, match="is not a literal"):
+        build_model("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
+    with pytest.raises(ValueError, match=r"a2c\.yml: no entry 'Nowhere-v0'"):
+        zoo_entry(CONFIGS / "a2c.yml", "Nowhere-v0")
+    with pytest.raises(ValueError, match="is not one of rl-zoo3's algorithms"):
+        build_model("nope", {}, "SonarCar-v0", seed=0)

@@ -13,7 +13,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import yaml
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
@@ -25,6 +24,7 @@ from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.common.threads import torch_threads
 from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
@@ -71,18 +71,15 @@ def protocol_hyperparameters(training_episodes: int) -> dict[str, Any]:
 def protocol_world(overrides: list[str] | None = None) -> dict[str, Any]:
     """
     The protocol's world, ``VisualHoming-v0`` as registered (its defaults are the paper's world:
-    ``docs/WORLDS.md``), with ``KEY=VALUE`` overrides from a command line, values read as YAML.
+    ``docs/WORLDS.md``), with ``KEY=VALUE`` overrides from a command line (:func:`key_values`).
 
     :param overrides: e.g. ``["layout=block", "forward_step=0.25"]``
     :return: keyword arguments of ``VisualHoming-v0``: the overrides
     """
-    world: dict[str, Any] = {}
-    for item in overrides or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key.isidentifier():
-            raise ValueError(f"world override {item!r} is not KEY=VALUE (e.g. layout=block)")
-        world[key] = yaml.safe_load(value)
-    return world
+    try:
+        return key_values(overrides or [])
+    except ValueError as error:
+        raise ValueError(f"world override {error}") from error
 
 
 def add_goal_view_arguments(parser: argparse.ArgumentParser) -> None:

@@ -3,14 +3,34 @@ rl-zoo3 glue. rl-zoo3 has no plug-in hook for a new algorithm and parses ``--gym
 ``--algo``, so :func:`register` adds SelfReflectAC to its registries (algorithm, Optuna sampler,
 trial converter), imports the worlds, and mends a flaw: ``env_kwargs`` from the YAML never reach
 the evaluation env, and ``record_video`` ignores the YAML's ``env_kwargs`` altogether.
+
+For the benchmarks and searches that train an entry outside rl-zoo3's command line:
+:func:`zoo_entry` reads one, :func:`build_model` builds its model and training VecEnv as rl-zoo3
+does, :func:`evaluate_on_maps` drives the trained car on held-out maps.
 """
 
+from pathlib import Path
 from typing import Any, ClassVar
 
+import gymnasium as gym
+import numpy as np
 import optuna
+import torch as th
+import yaml
 from rl_zoo3 import exp_manager, hyperparams_opt, utils
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    VecEnv,
+    VecFrameStack,
+    VecNormalize,
+    unwrap_vec_normalize,
+)
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the environment ids)
+from sb3_selfreflect.common.schedules import as_schedule
+from sb3_selfreflect.experiments.keywords import literal_keywords
 from sb3_selfreflect.experiments.studies import StudyOptions, fail_stale_trials, is_database_url, study_storage
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
@@ -148,3 +168,100 @@ def register() -> None:
     rl_zoo3.train.ExperimentManager = ExperimentManager  # type: ignore[misc]  # rl-zoo3 has no hook for it
     # record_video runs as a fresh __main__ and imports create_test_env from rl_zoo3.utils.
     utils.create_test_env = create_test_env
+
+
+def zoo_entry(config_file: str | Path, env_id: str) -> dict[str, Any]:
+    """
+    :param config_file: an rl-zoo3 YAML file (e.g. ``zoo_configs/a2c.yml``)
+    :param env_id: the entry's id
+    :return: the entry's hyperparameters, as the file writes them
+    :raises ValueError: naming the file, when it has no such entry
+    """
+    entries = yaml.safe_load(Path(config_file).read_text()) or {}
+    if env_id not in entries:
+        raise ValueError(f"{config_file}: no entry {env_id!r} (it has {', '.join(map(str, entries)) or 'none'})")
+    return dict(entries[env_id])
+
+
+def effective_entry(
+    config_file: str | Path, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]
+) -> dict[str, Any]:
+    """The entry of :func:`zoo_entry` with a command line's world (``env_kwargs``) and hyperparameter overrides."""
+    entry = zoo_entry(config_file, env_id)
+    entry["env_kwargs"] = {**(entry.get("env_kwargs") or {}), **env_overrides}
+    entry.update(hyper_overrides)
+    return entry
+
+
+def build_model(
+    algo: str, entry: dict[str, Any], env_id: str, seed: int, frame_stack: int | None = None
+) -> tuple[BaseAlgorithm, VecEnv]:
+    """
+    An SB3 model of rl-zoo3's algorithm ``algo`` and its (normalised, frame-stacked) training VecEnv,
+    as rl-zoo3 builds them from a YAML entry: ``policy_kwargs`` read as keyword literals (``nn.<class>``
+    allowed; rl-zoo3 itself runs the string through ``eval``), ``learning_rate`` a number or ``"lin_<initial>"``.
+
+    :param algo: a name of rl-zoo3's ``ALGOS`` (``a2c``, ``ppo_lstm``, ...; ``selfreflect_ac`` after :func:`register`)
+    :param entry: the entry (:func:`zoo_entry`)
+    :param env_id: the world
+    :param seed: the run's seed
+    :param frame_stack: frames stacked, unless the entry says (``None``: none)
+    """
+    if algo not in utils.ALGOS:
+        raise ValueError(f"algo={algo!r} is not one of rl-zoo3's algorithms ({', '.join(sorted(utils.ALGOS))})")
+    entry = dict(entry)
+    env_kwargs = entry.pop("env_kwargs", None) or {}
+    entry.pop("n_timesteps", None)
+    frame_stack = entry.pop("frame_stack", frame_stack)
+    venv: VecEnv = make_vec_env(env_id, n_envs=entry.pop("n_envs", 1), seed=seed, env_kwargs=env_kwargs)
+    if entry.pop("normalize", False):
+        venv = VecNormalize(venv, gamma=entry.get("gamma", 0.99))
+    if frame_stack:
+        venv = VecFrameStack(venv, frame_stack)
+    if isinstance(entry.get("policy_kwargs"), str):
+        entry["policy_kwargs"] = literal_keywords(entry["policy_kwargs"], {"nn": th.nn})
+    if isinstance(entry.get("learning_rate"), str):
+        entry["learning_rate"] = as_schedule(entry["learning_rate"], "learning_rate")
+    return utils.ALGOS[algo](env=venv, seed=seed, device="cpu", **entry), venv
+
+
+def evaluate_on_maps(
+    model: BaseAlgorithm,
+    venv: VecEnv,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    map_seeds: list[int],
+    deterministic: bool = True,
+) -> tuple[float, list[list[tuple[float, float]]]]:
+    """
+    Success of a car, one episode per map of a map family (``SonarCar-v0``'s ``map_seed``), through
+    the training pipeline with its normalisation frozen (and its frame stack, and the policy's
+    memory, reset per map); ``deterministic=False`` samples the actions, as rl-zoo3's ``enjoy
+    --stochastic`` does (``enjoy`` alone acts deterministically, but on Atari and MiniGrid).
+    Success is the world's ``is_success`` at the episode's end.
+
+    :return: the share of maps reached, and each episode's path of positions
+    """
+    normalize = unwrap_vec_normalize(venv)
+    successes, paths = [], []
+    for map_seed in map_seeds:
+        world = {**env_kwargs, "map_seed": map_seed}
+        env: VecEnv = DummyVecEnv([lambda: gym.make(env_id, **world)])  # noqa: B023  (called at once, in the loop)
+        if normalize is not None:
+            frozen = VecNormalize(env, training=False, norm_reward=False, clip_obs=normalize.clip_obs)
+            frozen.obs_rms = normalize.obs_rms
+            env = frozen
+        if isinstance(venv, VecFrameStack):
+            env = VecFrameStack(env, venv.stacked_obs.n_stack)
+        env.seed(0)
+        obs = env.reset()
+        state, start, done = None, np.ones(1, bool), False
+        path = [tuple(env.get_attr("car_map")[0].start[:2])]
+        while not done:
+            action, state = model.predict(obs, state=state, episode_start=start, deterministic=deterministic)  # type: ignore[arg-type]
+            obs, _, dones, infos = env.step(action)
+            start, done = dones, bool(dones[0])
+            path.append(tuple(infos[0]["position"]))
+        successes.append(bool(infos[0]["is_success"]))
+        paths.append(path)
+    return float(np.mean(successes)), paths

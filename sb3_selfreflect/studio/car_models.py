@@ -9,7 +9,6 @@ are read with a safe loader that knows the one Python type rl-zoo3 writes there 
 so they at least run nothing.
 """
 
-import ast
 import copy
 import io
 import os
@@ -24,6 +23,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
 
 from sb3_selfreflect.common.checkpoints import save_atomically, write_atomically
+from sb3_selfreflect.experiments.keywords import literal_keywords
 
 CAR_ENTRY_POINT = "sb3_selfreflect.envs.car.sonar_car:SonarCarEnv"
 
@@ -213,8 +213,8 @@ def saved_hyperparams(stats_path: Path) -> tuple[dict[str, Any], str | None]:
     normalize = hyperparams["normalize"]
     if isinstance(normalize, str):
         try:
-            normalize = _literal_keywords(normalize)
-        except (ValueError, SyntaxError) as error:
+            normalize = literal_keywords(normalize)
+        except ValueError as error:
             raise ValueError(
                 f"{config}: normalize is neither a literal dict nor dict(...) of literals (VecNormalize's keywords)"
             ) from error
@@ -223,22 +223,3 @@ def saved_hyperparams(stats_path: Path) -> tuple[dict[str, Any], str | None]:
     elif normalize:
         hyperparams["normalize_kwargs"] = {"norm_obs": normalize, "norm_reward": True}
     return hyperparams, str(stats_path)
-
-
-def _literal_keywords(text: str) -> dict[str, Any]:
-    """
-    ``"{'norm_obs': True}"`` or ``"dict(norm_obs=True)"``, the two ways rl-zoo3's YAML writes keyword
-    arguments as a string, read without evaluating anything but literals.
-
-    :raises ValueError: for anything else
-    """
-    expression = ast.parse(text.strip(), mode="eval").body
-    if isinstance(expression, ast.Call) and isinstance(expression.func, ast.Name) and expression.func.id == "dict":
-        keywords = {keyword.arg: keyword.value for keyword in expression.keywords if keyword.arg is not None}
-        if expression.args or len(keywords) != len(expression.keywords):
-            raise ValueError("dict(...) with positional or ** arguments")
-        return {name: ast.literal_eval(value) for name, value in keywords.items()}
-    value = ast.literal_eval(expression)
-    if not isinstance(value, dict):
-        raise ValueError("not a dict")
-    return value
