@@ -12,11 +12,11 @@ import json
 import gymnasium as gym
 import numpy as np
 import torch as th
-from bench_general import TASKS, greedy_rate
 from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_selfreflect.envs  # noqa: F401  (registers GridHoming-v0)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.experiments.tasks import TASKS, greedy_rate
 
 
 class Trace(BaseCallback):
