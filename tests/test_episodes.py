@@ -8,6 +8,8 @@ from helpers import ScriptedFeatureEnv
 from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
 
 from sb3_selfreflect import EpisodeRecord, SelfReflectAC
+from sb3_selfreflect.common.episodes import episode_success
+from sb3_selfreflect.experiments.protocol import protocol_record
 
 
 def test_to_dict_is_json_ready_and_from_dict_inverts_it() -> None:
@@ -34,6 +36,41 @@ def test_from_info_reads_monitor_and_keeps_the_asked_ground_truth() -> None:
     json.dumps(record.to_dict())
     # Without is_success, success is "not truncated".
     assert not EpisodeRecord.from_info(0, {"episode": {"l": 500, "r": 0.0}}, truncated=True, learned=True).success
+
+
+@pytest.mark.parametrize(
+    ("info", "truncated", "key", "success"),
+    [
+        ({"is_success": True}, False, "is_success", True),
+        ({"is_success": False}, False, "is_success", False),
+        ({"is_success": True}, True, "is_success", False),  # in the goal at the cap, not stopped: not arrived
+        ({}, False, "is_success", True),  # the world gives no key: ending is success
+        ({}, True, "is_success", False),
+        ({"is_success": False}, False, None, True),  # no key asked: the world's ground truth is not read
+        ({"done_well": np.bool_(False)}, False, "done_well", False),
+    ],
+)
+def test_one_definition_of_success(info: dict, truncated: bool, key: str | None, success: bool) -> None:
+    assert episode_success(info, truncated, key) is success
+
+
+def test_the_model_the_records_and_the_protocol_share_it() -> None:
+    # An episode cut by the cap while the world says "success": the model's history, a record from
+    # its info and the protocol's record all say failed.
+    info = {"episode": {"l": 5, "r": 1.0}, "is_success": True}
+    assert not EpisodeRecord.from_info(0, info, truncated=True, learned=True).success
+    assert not protocol_record(0, info, truncated=True, learned=True).success
+
+    class Cut(ScriptedFeatureEnv):
+        def step(self, action):
+            observation, reward, _, _, info = super().step(action)
+            return observation, reward, False, self.t >= 2, {**info, "is_success": True}
+
+    features = np.random.default_rng(0).uniform(0, 1, (4, 3))
+    model = SelfReflectAC("BlendedPolicy", Cut(features, np.array([0.1, 0.2, 0.9])), seed=0)
+    model.learn(4)
+    assert model.episode_history and not any(e.success for e in model.episode_history)
+    assert all(e.truncated for e in model.episode_history)
 
 
 def test_the_model_records_every_episode_with_its_timestep() -> None:

@@ -21,6 +21,24 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def episode_success(info: dict[str, Any], truncated: bool, key: str | None = "is_success") -> bool:
+    """
+    Whether an episode succeeded, from its last ``info``: the one definition of success that the
+    algorithm, the protocol, the robot and the benchmarks share. An episode cut by the step cap
+    never succeeded (the paper: "allowed to run for a 500 steps before the episode is considered a
+    failure"; a robot that wanders into the goal at the cap without stopping has not arrived); one
+    that ended before it succeeded when ``info[key]`` says so, or, when the world gives no such key
+    (or ``key`` is ``None``), by ending: terminated, not truncated.
+
+    :param info: the episode's last ``info``
+    :param truncated: the episode was ended by the time limit
+    :param key: the ``info`` key of success (SB3's ``"is_success"``); ``None``: ending is success
+    """
+    if truncated:
+        return False
+    return True if key is None else bool(info.get(key, True))
+
+
 @dataclass
 class EpisodeRecord:
     """
@@ -29,8 +47,7 @@ class EpisodeRecord:
     :param index: 0-based episode number (:attr:`number` counts from 1, as the paper does)
     :param length: number of steps
     :param episode_return: sum of rewards
-    :param success: reached the goal: ``info["is_success"]`` when the env gives it, else "terminated
-        rather than truncated"
+    :param success: reached the goal (:func:`episode_success`)
     :param truncated: ended by the time limit rather than by the task
     :param learned: learning was enabled during the episode (a cool-down episode is not)
     :param end_timestep: ``num_timesteps`` of the model when the episode ended (``None``: not counted)
@@ -93,7 +110,7 @@ class EpisodeRecord:
             index=index,
             length=int(info["episode"]["l"]),
             episode_return=float(info["episode"]["r"]),
-            success=bool(info.get("is_success", not truncated)),
+            success=episode_success(info, truncated),
             truncated=truncated,
             learned=learned,
             end_timestep=end_timestep,

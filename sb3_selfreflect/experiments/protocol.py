@@ -153,19 +153,16 @@ class ProtocolConfig:
 
 def protocol_record(index: int, info: dict[str, Any], truncated: bool, **kwargs: Any) -> EpisodeRecord:
     """
-    The :class:`EpisodeRecord` of a protocol episode. Success is the paper's: home by ground truth
-    when the episode ends, before the step cap ("allowed to run for a 500 steps before the episode
-    is considered a failure"); a robot that wanders into the goal radius at the cap without
-    stopping has not arrived.
+    The :class:`EpisodeRecord` of a protocol episode, with the world's ground truth at its end.
+    Success is the paper's (:func:`~sb3_selfreflect.common.episodes.episode_success`): home by
+    ground truth when the episode ends, before the step cap.
 
     :param index: episode index, from 0
     :param info: the last step's info
     :param truncated: the episode hit the step cap
     :param kwargs: further fields of :meth:`EpisodeRecord.from_info`
     """
-    record = EpisodeRecord.from_info(index, info, truncated, keep=GROUND_TRUTH_KEYS, **kwargs)
-    record.success = record.success and not truncated
-    return record
+    return EpisodeRecord.from_info(index, info, truncated, keep=GROUND_TRUTH_KEYS, **kwargs)
 
 
 def copy_decisions(records: list[EpisodeRecord], history: list[EpisodeRecord]) -> None:

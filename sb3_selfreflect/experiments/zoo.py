@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env import (
 )
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the environment ids)
+from sb3_selfreflect.common.episodes import episode_success
 from sb3_selfreflect.common.schedules import as_schedule
 from sb3_selfreflect.experiments.keywords import literal_keywords
 from sb3_selfreflect.experiments.studies import StudyOptions, fail_stale_trials, is_database_url, study_storage
@@ -238,7 +239,8 @@ def evaluate_on_maps(
     the training pipeline with its normalisation frozen (and its frame stack, and the policy's
     memory, reset per map); ``deterministic=False`` samples the actions, as rl-zoo3's ``enjoy
     --stochastic`` does (``enjoy`` alone acts deterministically, but on Atari and MiniGrid).
-    Success is the world's ``is_success`` at the episode's end.
+    Success is :func:`~sb3_selfreflect.common.episodes.episode_success`: the world's ``is_success``
+    at an end before the step cap.
 
     :return: the share of maps reached, and each episode's path of positions
     """
@@ -262,6 +264,6 @@ def evaluate_on_maps(
             obs, _, dones, infos = env.step(action)
             start, done = dones, bool(dones[0])
             path.append(tuple(infos[0]["position"]))
-        successes.append(bool(infos[0]["is_success"]))
+        successes.append(episode_success(infos[0], bool(infos[0].get("TimeLimit.truncated", False))))
         paths.append(path)
     return float(np.mean(successes)), paths

@@ -22,7 +22,7 @@ from stable_baselines3.common.utils import LinearSchedule, safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 from torch import nn
 
-from sb3_selfreflect.common.episodes import EpisodeRecord
+from sb3_selfreflect.common.episodes import EpisodeRecord, episode_success
 from sb3_selfreflect.common.normalization import RewardScaler
 from sb3_selfreflect.common.schedules import as_schedule
 from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy, ForwardPass
@@ -130,7 +130,8 @@ class SelfReflectAC(BaseAlgorithm):
         average follows them. ``None``: :meth:`predict` acts with the learning parameters (the paper)
     :param success_key: the ``info`` key that tells, at an episode's end, whether it succeeded (SB3's
         ``"is_success"``); when absent, or with ``None``, success is "terminated, not truncated"
-        (a simulated world's ``is_success`` is ground truth the robot would not have)
+        (a simulated world's ``is_success`` is ground truth the robot would not have); an episode
+        cut by the time limit never succeeded (:func:`~sb3_selfreflect.common.episodes.episode_success`)
     :param stats_window_size: window of the rollout statistics (episode reward, length, success)
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
     :param policy_kwargs: keyword arguments of the policy
@@ -653,13 +654,12 @@ class SelfReflectAC(BaseAlgorithm):
         self._decision_pending = False
 
     def _end_episode(self, info: dict[str, Any], truncated: bool, learned: bool) -> None:
-        success = None if self.success_key is None else info.get(self.success_key)
         self.episode_history.append(
             EpisodeRecord(
                 index=len(self.episode_history),
                 length=self._episode_length,
                 episode_return=self._episode_return,
-                success=bool(not truncated if success is None else success),
+                success=episode_success(info, truncated, self.success_key),
                 truncated=truncated,
                 learned=learned,
                 end_timestep=self.num_timesteps,

@@ -25,6 +25,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_selfreflect.common.checkpoints import write_atomically
+from sb3_selfreflect.common.episodes import episode_success
 from sb3_selfreflect.envs.car.car_maps import (
     BUILTIN_MAPS,
     MAP_SUFFIXES,
@@ -378,7 +379,7 @@ class CarStudio:
         with self._lock:
             self._state["step"] += 1
             if dones[0]:
-                success = bool(infos[0].get("is_success"))
+                success = episode_success(infos[0], bool(infos[0].get("TimeLimit.truncated", False)))
                 self._state["successes"] += success
                 self._state["last_episode"] = dict(success=success, steps=self._state["step"])
                 self._state.update(step=0, episode=self._state["episode"] + 1)
