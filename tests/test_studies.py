@@ -40,6 +40,27 @@ def test_a_trial_whose_heartbeat_stops_is_failed_and_queued_again(tmp_path) -> N
     assert study.ask().params == dead_now.params
 
 
+@pytest.mark.filterwarnings("ignore:Heartbeat of storage is supposed to be used with Study.optimize")
+def test_a_trial_whose_worker_died_before_its_first_heartbeat_is_failed_too(tmp_path) -> None:
+    # Optuna skips a running trial with no heartbeat at all: it stayed running for ever, counted by
+    # every worker's --max-total-trials (seen when a database stopped right after a trial began).
+    storage = study_storage(f"sqlite:///{tmp_path / 'study.db'}", StudyOptions(heartbeat_interval=1, grace_period=2))
+    study = optuna.create_study(storage=storage, study_name="s")
+    silent = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})  # no beat ever
+    fail_stale_trials(study)
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.RUNNING]  # it may still be starting
+    time.sleep(2.5)
+    fresh = study.ask({"x": optuna.distributions.FloatDistribution(0, 1)})  # started within the grace period
+    fail_stale_trials(study)
+    states = {t.number: t.state for t in study.trials}
+    assert (
+        states[silent.number] == optuna.trial.TrialState.FAIL
+        and states[fresh.number] == optuna.trial.TrialState.RUNNING
+    )
+    copy = next(t for t in study.trials if t.system_attrs.get("failed_trial") == silent.number)
+    assert copy.state == optuna.trial.TrialState.WAITING and copy.params == study.trials[silent.number].params
+
+
 def test_a_heartbeat_that_cannot_reach_the_database_is_skipped_with_a_warning(tmp_path, monkeypatch) -> None:
     storage = study_storage(f"sqlite:///{tmp_path / 'study.db'}")
     assert isinstance(storage, ResilientRDBStorage) and storage.get_heartbeat_interval() == 60

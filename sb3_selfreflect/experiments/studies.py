@@ -6,10 +6,14 @@ heartbeat, not the trial.
 
 import warnings
 from dataclasses import dataclass
+from datetime import datetime
 
 import optuna
 import sqlalchemy.engine
 import sqlalchemy.exc
+import sqlalchemy.orm
+from optuna.storages._rdb import models
+from optuna.storages._rdb.storage import _create_scoped_session
 
 
 @dataclass(frozen=True)
@@ -45,6 +49,29 @@ class ResilientRDBStorage(optuna.storages.RDBStorage):
     be failed and run twice; here a beat that cannot reach the server is skipped with a warning and
     the next one reconnects (``pool_pre_ping`` replaces the connections the restart closed).
     """
+
+    def _get_stale_trial_ids(self, study_id: int) -> list[int]:
+        """
+        Optuna's stale trials, and those whose worker died before their first heartbeat: Optuna skips
+        a running trial without one, which then stays running for ever, counted by every worker's
+        ``--max-total-trials``. Such a trial is stale once it started more than the grace period ago.
+        """
+        stale = super()._get_stale_trial_ids(study_id)
+        assert self.grace_period is not None  # study_storage always sets it
+        now = datetime.now()  # the clock Optuna writes a trial's start with, as the workers' local time
+        with _create_scoped_session(self.scoped_session) as session:
+            silent = (
+                session.query(models.TrialModel)
+                .options(sqlalchemy.orm.selectinload(models.TrialModel.heartbeats))
+                .filter(models.TrialModel.state == optuna.trial.TrialState.RUNNING)
+                .filter(models.TrialModel.study_id == study_id)
+                .all()
+            )
+            for trial in silent:
+                started = trial.datetime_start
+                if not trial.heartbeats and started is not None and (now - started).total_seconds() > self.grace_period:
+                    stale.append(trial.trial_id)
+        return stale
 
     def record_heartbeat(self, trial_id: int) -> None:
         try:
