@@ -44,7 +44,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "zoo_configs"
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
 SECTIONS = ("speed", "held_out", "u_family")
-MAX_EPISODE_STEPS = 400  # both ids' truncation: a path of 401 points ran out of time
 # The U-trap family's learners: (rl-zoo3 algorithm, config file, frames stacked or None).
 U_FAMILY: dict[str, tuple[str, str, int | None]] = {
     "A2C": ("a2c", "a2c.yml", None),
@@ -213,20 +212,16 @@ def held_out_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> bool:
 def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
     entry = zoo_entry(CONFIGS / U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
-    kwargs = {**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]}
-    env = gym.make(run["env_id"], **kwargs, render_mode="rgb_array")
+    env = gym.make(run["env_id"], **{**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]})
     env.reset(seed=0)
-    canvas = env.unwrapped
-    points = np.array(run["paths"][index])
-    canvas._trail, canvas._sonar_hits = [tuple(q) for q in points], []
-    canvas.x, canvas.y = points[-1]
-    canvas.heading = float(np.arctan2(*(points[-1] - points[-2])[::-1]))
-    return env.render()
+    return env.unwrapped.top_down(path=run["paths"][index])
 
 
-def reached(path: list) -> bool:
-    """Whether an evaluation episode's path reached the target: it ended before the 400-step truncation."""
-    return len(path) <= MAX_EPISODE_STEPS
+def reached(path: list, env_id: str) -> bool:
+    """Whether an evaluation episode's path reached the target: it ended before the world's step cap."""
+    cap = gym.spec(env_id).max_episode_steps
+    assert cap is not None, f"{env_id} has no step cap"
+    return len(path) <= cap  # the start and one position a step: a path of cap + 1 ran out of time
 
 
 def failures(runs: list[dict[str, Any]], path: Path, limit: int = 24) -> int:
@@ -243,7 +238,7 @@ def failures(runs: list[dict[str, Any]], path: Path, limit: int = 24) -> int:
         if run["success"] >= 0.9:
             break
         for index, (map_seed, points) in enumerate(zip(run["maps"], run["paths"])):
-            if not reached(points) and len(tiles) < limit:
+            if not reached(points, run["env_id"]) and len(tiles) < limit:
                 tile = cv2.resize(trajectory(run, index), (320, 240), interpolation=cv2.INTER_AREA)
                 label = f"seed {run['seed']}, map {map_seed}"
                 cv2.putText(tile, label, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
@@ -282,7 +277,7 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
             figure.tight_layout()
             figure.savefig(out / f"{prefix}_held_out_curves.png", dpi=110)
         best = max(mine, key=lambda r: r["success"])
-        solved = [i for i, points in enumerate(best["paths"]) if reached(points)]
+        solved = [i for i, points in enumerate(best["paths"]) if reached(points, best["env_id"])]
         picture = trajectory(best, solved[0] if solved else 0)
         cv2.imwrite(str(out / f"{prefix}_trajectory.png"), cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
         failures(mine, out / f"{prefix}_failures.png")

@@ -317,6 +317,20 @@ def test_render_draws_the_world() -> None:
     assert (np.abs(first.astype(int) - second.astype(int)).sum(axis=2) > 0).sum() > 100
 
 
+def test_top_down_draws_a_recorded_path_without_touching_the_car() -> None:
+    env = gym.make("SonarCar-v0", map="open")
+    env.reset(seed=0)
+    for _ in range(10):
+        env.step(0)
+    own = env.unwrapped.top_down()
+    short = env.unwrapped.top_down(path=[(1.0, 3.0), (1.05, 3.0)])
+    drawn = env.unwrapped.top_down(path=[(1.0, 3.0), (4.0, 3.0), (4.0, 5.0)])
+    assert (np.abs(drawn.astype(int) - short.astype(int)).sum(axis=2) > 0).sum() > 200  # the trail and the car moved
+    np.testing.assert_array_equal(env.unwrapped.top_down(), own)  # the car's own picture is as it was
+    with pytest.raises(ValueError, match="at least two positions"):
+        env.unwrapped.top_down(path=[(1.0, 3.0)])
+
+
 def test_yaml_and_json_map_files(tmp_path) -> None:
     data = dict(
         size=[6, 4], walls=[[3, 0.5, 3, 3.5]], sand=[[[1, 1], [2, 1], [2, 2]]], start=[0.5, 2, 0], target=[5.5, 2]

@@ -353,8 +353,14 @@ class SonarCarEnv(gym.Env):
     def render(self) -> np.ndarray | None:
         return self.top_down() if self.render_mode == "rgb_array" else None
 
-    def top_down(self) -> np.ndarray:
-        """:return: the top-down picture of the world, whatever the ``render_mode``"""
+    def top_down(self, path: Sequence[tuple[float, float]] | None = None) -> np.ndarray:
+        """
+        :param path: draw these positions as the trail, the car at the last one heading along the
+            last move, and no sonar rays (an episode recorded elsewhere); ``None``: the car's own
+        :return: the top-down picture of the world, whatever the ``render_mode``
+        """
+        if path is not None and len(path) < 2:
+            raise ValueError(f"a path needs at least two positions, got {len(path)}")
         width, height = self.car_map.size
         canvas = TopDownCanvas((-0.1, -0.1, width + 0.1, height + 0.1), pixels_per_metre=60, background=(60, 60, 60))
         canvas.rect(0, 0, width, height, (235, 235, 228))
@@ -375,10 +381,16 @@ class SonarCarEnv(gym.Env):
         canvas.circle(self.car_map.start[:2], 0.08, (60, 160, 60))
         canvas.circle(self.target, self.target_radius, (220, 40, 40), thickness=2)
         canvas.circle(self.target, 0.07, (220, 40, 40))
-        canvas.path(self._trail, (40, 90, 200))
-        for hit in self._sonar_hits:
-            canvas.line((self.x, self.y), hit, (250, 140, 0), 1)
-        canvas.robot((self.x, self.y, self.heading), 0.14, 0.08, (40, 110, 230))
+        if path is None:
+            canvas.path(self._trail, (40, 90, 200))
+            for hit in self._sonar_hits:
+                canvas.line((self.x, self.y), hit, (250, 140, 0), 1)
+            pose = (self.x, self.y, self.heading)
+        else:
+            canvas.path([tuple(point) for point in path], (40, 90, 200))
+            (x0, y0), (x1, y1) = path[-2], path[-1]
+            pose = (x1, y1, math.atan2(y1 - y0, x1 - x0))
+        canvas.robot(pose, 0.14, 0.08, (40, 110, 230))
         return canvas.image
 
     def close(self) -> None:
