@@ -1,10 +1,10 @@
 """
 SonarCar with stock SB3 A2C: (1) raw steps/s with random actions, on a fixed map and on random
 maps with resets; (2) A2C wall-clock for 10K steps; (3) success on 20 held-out random maps (seeds
-never drawn in training) after training with zoo_configs/a2c.yml, per training seed; (4) the
+never drawn in training) after training with the shipped a2c.yml, per training seed; (4) the
 U-trap family (SonarCarUTrap-v0): success on 20 held-out U-trap maps per training seed, for A2C,
 A2C on 4 stacked frames (rl-zoo3's ``frame_stack``) and RecurrentPPO (sb3-contrib), with their
-SonarCarUTrap-v0 entries of zoo_configs/. Writes learning curves and trajectory pictures.
+SonarCarUTrap-v0 entries of the shipped zoo_configs. Writes learning curves and trajectory pictures.
 
     python scripts/bench_car.py --seeds 10 --u-seeds 10 --out runs/bench_car
     python scripts/bench_car.py --only u_family --u-seeds 10 --out runs/bench_car
@@ -38,10 +38,10 @@ import numpy as np
 from sb3_selfreflect.envs.car.sonar_car import RANDOM_MAP_SEEDS
 from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, positive_int, report_failures, run_sweep
-from sb3_selfreflect.experiments.zoo import build_model, effective_entry, evaluate_on_maps, zoo_entry
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS, build_model, effective_entry, evaluate_on_maps, zoo_entry
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "zoo_configs"
+CONFIGS = ZOO_CONFIGS
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
 SECTIONS = ("speed", "held_out", "u_family")
 # The U-trap family's learners: (rl-zoo3 algorithm, config file, frames stacked or None).

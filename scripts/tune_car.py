@@ -3,11 +3,11 @@ Optuna studies of the car's learners for reliability across seeds: each trial tr
 ``--seeds-per-trial`` seeds and scores the *worst* seed's deterministic success on 20 validation
 maps of its world (seeds 900 000–900 019, apart from the held-out 1 000 000 up). Two spaces:
 
-- ``--algo a2c``: stock A2C on ``SonarCar-v0`` (random maps), around ``zoo_configs/a2c.yml``
+- ``--algo a2c``: stock A2C on ``SonarCar-v0`` (random maps), around the shipped ``a2c.yml``
   (short rollouts, ``n_steps`` 4–16), which rl-zoo3's own A2C space (``n_steps`` ≥ 32) leaves out;
   docs/history/BENCHMARKS.md has the study rl-zoo3 ran.
 - ``--algo ppo_lstm``: RecurrentPPO on ``SonarCarUTrap-v0`` (a new U-trap each episode), around
-  ``zoo_configs/ppo_lstm.yml``: the LSTM's size and layers, ``n_steps``, ``n_envs``, minibatches,
+  the shipped ``ppo_lstm.yml``: the LSTM's size and layers, ``n_steps``, ``n_envs``, minibatches,
   epochs, the learning rate and its schedule, γ, GAE λ, entropy, and the strength of the approach
   shaping (``approach_reward`` = s, ``life_penalty`` = −2 s, the article's ratio).
 
@@ -24,7 +24,6 @@ import argparse
 import sys
 from collections.abc import Callable
 from multiprocessing import Process
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -34,9 +33,8 @@ import optuna
 from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.studies import fail_stale_trials, study_storage
 from sb3_selfreflect.experiments.sweep import positive_int
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS as CONFIGS
 from sb3_selfreflect.experiments.zoo import build_model, evaluate_on_maps, zoo_entry
-
-CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
 
 VALIDATION = [900_000 + i for i in range(20)]
 

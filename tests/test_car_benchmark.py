@@ -7,10 +7,10 @@ import pytest
 from rl_zoo3.utils import linear_schedule
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
-from sb3_selfreflect.experiments.zoo import build_model, evaluate_on_maps, zoo_entry
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS, build_model, evaluate_on_maps, zoo_entry
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-CONFIGS = SCRIPTS.parent / "zoo_configs"
+CONFIGS = ZOO_CONFIGS
 
 
 @pytest.fixture

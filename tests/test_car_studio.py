@@ -18,6 +18,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_selfreflect.envs.car.car_maps import builtin_map, load_map, save_png
 from sb3_selfreflect.envs.car.sonar_car import SonarCarEnv
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS
 from sb3_selfreflect.studio.car_models import CarModel, find_vec_normalize, load_car_model
 from sb3_selfreflect.studio.car_studio import CarStudio, StudioError, offered_models
 from sb3_selfreflect.studio.server import CarStudioServer
@@ -58,7 +59,7 @@ def zoo_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A car trained briefly through the real CLI: rl-zoo3's layout, 4 stacked frames, VecNormalize."""
     folder = tmp_path_factory.mktemp("zoo")
     command = [sys.executable, "-m", "sb3_selfreflect", "train", "--algo", "a2c", "--env", "SonarCar-v0"]
-    command += ["--conf-file", str(ROOT / "zoo_configs" / "a2c.yml"), "-n", "800", "-f", str(folder)]
+    command += ["--conf-file", str(ZOO_CONFIGS / "a2c.yml"), "-n", "800", "-f", str(folder)]
     command += ["--eval-freq", "-1", "--seed", "0"]
     subprocess.run(command, check=True, capture_output=True, cwd=ROOT, timeout=300)
     return folder / "a2c" / "SonarCar-v0_1" / "SonarCar-v0.zip"

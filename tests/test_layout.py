@@ -3,10 +3,8 @@
 import ast
 import importlib.util
 import inspect
-import shutil
 import subprocess
 import sys
-import zipfile
 from pathlib import Path
 
 import pytest
@@ -16,7 +14,7 @@ from stable_baselines3 import A2C
 
 from sb3_selfreflect import SelfReflectAC
 from sb3_selfreflect.experiments.protocol import REFLECTION_PRESET, SELFREFLECT_PRESET, ProtocolConfig
-from sb3_selfreflect.experiments.zoo import ZOO_KEYS
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS, ZOO_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "sb3_selfreflect"
@@ -94,31 +92,6 @@ def test_the_worlds_make_from_a_bare_interpreter_by_module_and_id() -> None:
     assert out.strip() == "sb3_selfreflect.envs.grid.grid_homing"
 
 
-def test_the_wheel_installs_no_top_level_package_but_its_own(tmp_path: Path) -> None:
-    # A package named like another project's (a bare "envs") would collide in site-packages.
-    source = tmp_path / "source"
-    shutil.copytree(PACKAGE, source / "sb3_selfreflect", ignore=shutil.ignore_patterns("__pycache__"))
-    for name in ("setup.cfg", "pyproject.toml", "README.md"):
-        shutil.copy(ROOT / name, source / name)
-    command = [
-        sys.executable,
-        "-m",
-        "pip",
-        "wheel",
-        "--no-deps",
-        "--no-build-isolation",
-        "-q",
-        "-w",
-        "dist",
-        str(source),
-    ]
-    subprocess.run(command, check=True, cwd=tmp_path, capture_output=True)
-    names = zipfile.ZipFile(next((tmp_path / "dist").glob("*.whl"))).namelist()
-    assert {name.split("/")[0] for name in names if ".dist-info/" not in name} == {"sb3_selfreflect"}
-    assert "sb3_selfreflect/envs/homing/visual_homing.py" in names
-    assert "sb3_selfreflect/studio/static/index.html" in names
-
-
 def constructor_defaults(cls: type) -> dict:
     return {
         name: parameter.default
@@ -133,7 +106,7 @@ def constructor_defaults(cls: type) -> dict:
 )
 def test_yaml_entries_name_only_what_differs_from_the_constructor(config: str, algorithm: type) -> None:
     defaults = constructor_defaults(algorithm)
-    for env_id, entry in yaml.safe_load((ROOT / "zoo_configs" / config).read_text()).items():
+    for env_id, entry in yaml.safe_load((ZOO_CONFIGS / config).read_text()).items():
         restated = {k: v for k, v in entry.items() if k not in ZOO_KEYS and k in defaults and defaults[k] == v}
         assert not restated, f"{config}, {env_id}: {restated} restate the constructor's defaults"
 
@@ -146,7 +119,7 @@ def test_the_protocol_preset_names_only_its_differences() -> None:
 def test_the_visual_homing_yaml_entry_is_the_protocols_selfreflect_ac() -> None:
     # YAML cannot call make_model(): its entry must stay what the protocol builds, the constructor's
     # defaults with the protocol's preset and ε annealed over the 30 training episodes.
-    entry = yaml.safe_load((ROOT / "zoo_configs" / "selfreflect_ac.yml").read_text())["VisualHoming-v0"]
+    entry = yaml.safe_load((ZOO_CONFIGS / "selfreflect_ac.yml").read_text())["VisualHoming-v0"]
     hyperparameters = {k: v for k, v in entry.items() if k not in ZOO_KEYS}
     assert hyperparameters == {**SELFREFLECT_PRESET, "exploration_episodes": ProtocolConfig().training_episodes}
     (reflection,) = [

@@ -27,6 +27,7 @@ from sb3_selfreflect.experiments.protocol import (
     run_protocol,
 )
 from sb3_selfreflect.experiments.report import format_table, stage_summary
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS
 from sb3_selfreflect.vision.simulated import FeatureFit
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,7 +171,7 @@ def test_world_overrides_are_read_as_yaml_and_checked() -> None:
 
 def test_yaml_visual_homing_worlds_are_the_protocols() -> None:
     for name in ("selfreflect_ac.yml", "a2c.yml"):
-        entry = yaml.safe_load((ROOT / "zoo_configs" / name).read_text())["VisualHoming-v0"]
+        entry = yaml.safe_load((ZOO_CONFIGS / name).read_text())["VisualHoming-v0"]
         assert entry["env_kwargs"] == {"terminate_on_success": False}, name
 
 

@@ -19,8 +19,9 @@ import yaml
 from helpers import rewritten
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS
+
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ROOT / "zoo_configs"
 pytestmark = pytest.mark.slow
 # The console script pip installed beside this interpreter: `make test` runs the venv's python
 # without activating the venv, so the script need not be on PATH.
@@ -40,10 +41,19 @@ def tags(folder: Path) -> dict[str, set[str]]:
     return found
 
 
-def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
+def test_the_shipped_entries_are_the_default_config_file() -> None:
+    from sb3_selfreflect.experiments.cli import with_shipped_config
+
+    flags = ["--algo", "selfreflect_ac", "--env", "GridHoming-v0"]
+    assert with_shipped_config(flags) == [*flags, "--conf-file", str(ZOO_CONFIGS / "selfreflect_ac.yml")]
+    assert with_shipped_config([*flags, "--conf-file", "mine.yml"]) == [*flags, "--conf-file", "mine.yml"]
+    # rl-zoo3's own entries stay its own: the shipped a2c.yml has no CartPole.
+    assert with_shipped_config(["--algo", "a2c", "--env", "CartPole-v1"]) == ["--algo", "a2c", "--env", "CartPole-v1"]
+
+
+def test_train_selfreflect_ac_with_the_shipped_entry_then_enjoy(tmp_path) -> None:
     run = cli(
         "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
-        "--conf-file", str(CONFIGS / "selfreflect_ac.yml"),
         "-n", "3000", "-f", "logs", "-tb", "tb", "--seed", "0", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
@@ -99,7 +109,7 @@ def test_train_selfreflect_ac_from_yaml_then_enjoy(tmp_path) -> None:
 
 def test_train_a2c_sonar_car_then_record_a_video_and_evaluate_with_its_normalisation(tmp_path) -> None:
     run = cli(
-        "train", "--algo", "a2c", "--env", "SonarCar-v0", "--conf-file", str(CONFIGS / "a2c.yml"),
+        "train", "--algo", "a2c", "--env", "SonarCar-v0", "--conf-file", str(ZOO_CONFIGS / "a2c.yml"),
         "-n", "2000", "-f", "logs", "--seed", "0", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
@@ -128,7 +138,7 @@ def test_train_then_enjoy_on_held_out_u_traps_gives_the_benchmarks_number(tmp_pa
     # scripts/bench_car.py's own must agree map by map for one seed; a short budget keeps it a test.
     maps = range(1_000_000, 1_000_010)
     run = cli(
-        "train", "--algo", "ppo_lstm", "--env", "SonarCarUTrap-v0", "--conf-file", str(CONFIGS / "ppo_lstm.yml"),
+        "train", "--algo", "ppo_lstm", "--env", "SonarCarUTrap-v0", "--conf-file", str(ZOO_CONFIGS / "ppo_lstm.yml"),
         "-n", "2048", "-f", "logs", "--seed", "0", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
@@ -154,7 +164,7 @@ def test_train_then_enjoy_on_held_out_u_traps_gives_the_benchmarks_number(tmp_pa
 def test_python_dash_m_works_the_same(tmp_path) -> None:
     run = subprocess.run(
         [sys.executable, "-m", "sb3_selfreflect", "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
-         "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "logs"],
+         "--conf-file", str(ZOO_CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "logs"],
         cwd=tmp_path, capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
@@ -165,7 +175,7 @@ def two_workers_share_one_study(tmp_path: Path, storage: str) -> None:
     def worker(index: int) -> subprocess.CompletedProcess:
         return cli(
             "optimize", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
-            "--conf-file", str(CONFIGS / "selfreflect_ac.yml"),
+            "--conf-file", str(ZOO_CONFIGS / "selfreflect_ac.yml"),
             "-n", "300", "--n-trials", "1", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
             "--storage", storage, "--study-name", "shared", "--eval-episodes", "1", "--n-evaluations", "1",
             "-f", f"logs{index}", "--seed", str(index), cwd=tmp_path,
@@ -188,7 +198,7 @@ def test_optimize_two_workers_share_one_study(tmp_path) -> None:
     first = optuna.load_study(study_name="shared", storage=storage).trials[0].params
     run = cli(
         "train", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
-        "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "trained",
+        "--conf-file", str(ZOO_CONFIGS / "selfreflect_ac.yml"), "-n", "200", "-f", "trained",
         "--storage", storage, "--study-name", "shared", "--trial-id", "0", "--hyperparams", "kappa:40.0", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-2000:]
@@ -222,13 +232,13 @@ def test_yaml_env_kwargs_reach_the_evaluation_env(tmp_path) -> None:
             algo="a2c",
             env_id="SonarCar-v0",
             log_folder=str(tmp_path),
-            config=str(CONFIGS / "a2c.yml"),
+            config=str(ZOO_CONFIGS / "a2c.yml"),
             verbose=0,
         )
         hyperparams, _ = manager.read_hyperparameters()
         manager._preprocess_hyperparams(hyperparams)
         managers[name] = manager
-    expected = yaml.safe_load((CONFIGS / "a2c.yml").read_text())["SonarCar-v0"]["env_kwargs"]
+    expected = yaml.safe_load((ZOO_CONFIGS / "a2c.yml").read_text())["SonarCar-v0"]["env_kwargs"]
     assert {"map": "random", "wall_mode": "block"}.items() <= expected.items()
     assert managers["stock"].env_kwargs == expected and managers["stock"].eval_env_kwargs == {}, "the rl-zoo3 flaw"
     assert managers["mended"].eval_env_kwargs == expected
@@ -256,7 +266,7 @@ def test_bad_input_is_one_clear_line(tmp_path, args: list[str], config: str, mes
 def test_optimize_refuses_a_grace_period_that_would_fail_live_trials(tmp_path) -> None:
     run = cli(
         "optimize", "--algo", "selfreflect_ac", "--env", "GridHoming-v0",
-        "--conf-file", str(CONFIGS / "selfreflect_ac.yml"), "--storage", f"sqlite:///{tmp_path / 'study.db'}",
+        "--conf-file", str(ZOO_CONFIGS / "selfreflect_ac.yml"), "--storage", f"sqlite:///{tmp_path / 'study.db'}",
         "--study-name", "s", "--heartbeat-interval", "5", "--grace-period", "5", cwd=tmp_path,
     )  # fmt: skip
     assert run.returncode == 2 and "Traceback" not in run.stderr
@@ -298,7 +308,7 @@ def test_the_sampler_searches_the_defaults_space_and_builds_a_model() -> None:
 
 
 FAULT_FLAGS = [
-    "--algo", "selfreflect_ac", "--env", "GridHoming-v0", "--conf-file", str(CONFIGS / "selfreflect_ac.yml"),
+    "--algo", "selfreflect_ac", "--env", "GridHoming-v0", "--conf-file", str(ZOO_CONFIGS / "selfreflect_ac.yml"),
     "-n", "3000", "--max-total-trials", "4", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
     "--study-name", "faults", "--eval-episodes", "1", "--n-evaluations", "2",
     "--heartbeat-interval", "1", "--grace-period", "3",

@@ -2,7 +2,8 @@
 ``sb3-selfreflect``: rl-zoo3's train, enjoy, record-video and hyperparameter search with
 SelfReflectAC and the worlds registered, the same flags; plus this project's own commands.
 
-    sb3-selfreflect train --algo selfreflect_ac --env GridHoming-v0 --conf-file zoo_configs/selfreflect_ac.yml
+    sb3-selfreflect train --algo selfreflect_ac --env GridHoming-v0      # the shipped YAML entry
+    sb3-selfreflect train --algo a2c --env SonarCar-v0 --conf-file my.yml  # another one
     sb3-selfreflect enjoy --algo selfreflect_ac --env GridHoming-v0 -f logs
     sb3-selfreflect record-video --algo a2c --env SonarCar-v0 -f logs
     sb3-selfreflect optimize --algo selfreflect_ac --env GridHoming-v0 --storage sqlite:///study.db --study-name s
@@ -51,6 +52,20 @@ def _flag(argv: list[str], *names: str) -> str | None:
             if arg.startswith(name + "="):
                 return arg.split("=", 1)[1]
     return None
+
+
+def with_shipped_config(argv: list[str]) -> list[str]:
+    """
+    ``argv`` with ``--conf-file`` the shipped ``zoo_configs/<algo>.yml`` when it names none and that
+    file has an entry for ``--env`` (rl-zoo3 would look in its own folder, which has none for this
+    project's algorithm and worlds).
+    """
+    from sb3_selfreflect.experiments.zoo import shipped_config
+
+    if _flag(argv, "-conf", "--conf-file") is not None or "-h" in argv or "--help" in argv:
+        return argv
+    shipped = shipped_config(_flag(argv, "--algo") or "ppo", _flag(argv, "--env"))
+    return argv if shipped is None else [*argv, "--conf-file", str(shipped)]
 
 
 def check_config(argv: list[str]) -> None:
@@ -190,6 +205,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if command == "optimize":
             rest, ExperimentManager.study_options = study_options(rest)
+        if command in ("train", "optimize"):
+            rest = with_shipped_config(rest)
         sys.argv = [f"sb3-selfreflect {command}", *extra, *rest]
         if "-h" not in rest and "--help" not in rest:
             check_config(rest)

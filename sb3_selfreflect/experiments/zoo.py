@@ -36,6 +36,8 @@ from sb3_selfreflect.experiments.studies import StudyOptions, fail_stale_trials,
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
 ALGO_ID = "selfreflect_ac"
+# The shipped rl-zoo3 hyperparameters, one file per algorithm, inside the package (a wheel has them).
+ZOO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
 # The sampler's hidden layers, by name (Optuna's categorical choices must be plain values).
 NET_ARCHS: dict[str, list[int]] = {"none": [], "small": [64, 64], "medium": [256, 256]}
 # Keys of an rl-zoo3 YAML entry that are not hyperparameters of the algorithm.
@@ -171,9 +173,17 @@ def register() -> None:
     utils.create_test_env = create_test_env
 
 
+def shipped_config(algo: str, env_id: str | None) -> Path | None:
+    """:return: the shipped ``zoo_configs/<algo>.yml`` when it has an entry for ``env_id``, else ``None``"""
+    path = ZOO_CONFIGS / f"{algo}.yml"
+    if env_id is None or not path.is_file():
+        return None
+    return path if env_id in (yaml.safe_load(path.read_text()) or {}) else None
+
+
 def zoo_entry(config_file: str | Path, env_id: str) -> dict[str, Any]:
     """
-    :param config_file: an rl-zoo3 YAML file (e.g. ``zoo_configs/a2c.yml``)
+    :param config_file: an rl-zoo3 YAML file (e.g. ``ZOO_CONFIGS / "a2c.yml"``)
     :param env_id: the entry's id
     :return: the entry's hyperparameters, as the file writes them
     :raises ValueError: naming the file, when it has no such entry
