@@ -5,6 +5,7 @@ temporary directory; and a headless Chromium.
 
 import ipaddress
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -52,6 +53,22 @@ def free_ports(count: int) -> list[int]:
     finally:
         for probe in probes:
             probe.close()
+
+
+def studio_address(studio: subprocess.Popen) -> tuple[list[str], re.Match[str]]:
+    """
+    Read a running ``car-studio`` command's output up to the line with its address.
+
+    :return: the lines read, and the match of that address (group 1 the URL, 2 the port, 3 the token)
+    """
+    lines: list[str] = []
+    while not any("car studio on" in line for line in lines):
+        line = studio.stdout.readline()  # type: ignore[union-attr]
+        assert line, f"the command ended: {''.join(lines)}"
+        lines.append(line)
+    printed = re.search(r"car studio on (http://127\.0\.0\.1:(\d+)/\?token=([\w-]+)) ", lines[-1])
+    assert printed is not None, lines[-1]
+    return lines, printed
 
 
 def postgres_binaries() -> tuple[str, str]:

@@ -1,7 +1,6 @@
 """The car studio: its state behind the page, and the page itself in a real headless Chromium."""
 
 import json
-import re
 import subprocess
 import sys
 import time
@@ -452,29 +451,24 @@ def test_bad_input_is_named_on_the_page_and_the_server_goes_on(
 def test_the_command_serves_the_page_on_this_machine_only_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     import signal
 
-    from tests.local_servers import free_port
+    from tests.local_servers import free_port, studio_address
 
     port, new_map = free_port(), tmp_path / "new.png"
     command = [sys.executable, "-m", "sb3_selfreflect", "car-studio", "--port", str(port), "--map", str(new_map)]
     command += ["--model", str(tmp_path / "missing.zip")]
     studio = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
     try:
-        lines: list[str] = []
-        while not any("car studio on" in line for line in lines):
-            line = studio.stdout.readline()  # type: ignore[union-attr]
-            assert line, f"the command ended: {''.join(lines)}"
-            lines.append(line)
-        printed = re.search(rf"car studio on (http://127\.0\.0\.1:{port}/\?token=([\w-]+)) ", lines[-1])
-        assert printed is not None, lines[-1]
+        lines, printed = studio_address(studio)
+        assert printed.group(2) == str(port)
         assert any("--model: model" in line and "no such file" in line for line in lines)
-        token = {"X-Studio-Token": printed.group(2)}
+        token = {"X-Studio-Token": printed.group(3)}
         state = json.loads(
             urllib.request.urlopen(
                 urllib.request.Request(f"http://127.0.0.1:{port}/api/state", headers=token), timeout=5
             ).read()
         )
         files = json.loads(
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/files?token={printed.group(2)}", timeout=5).read()
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/api/files?token={printed.group(3)}", timeout=5).read()
         )
         assert "no such file" in state["notice"] and state["notice_kind"] == "error"
         assert files["save_name"] == "new.png" and files["models"] == [str(tmp_path / "missing.zip")]

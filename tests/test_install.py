@@ -5,7 +5,6 @@ virtualenv reads its dependencies from this interpreter's site-packages (nothing
 project only from the wheel.
 """
 
-import re
 import shutil
 import subprocess
 import sys
@@ -14,7 +13,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from local_servers import free_ports
+from local_servers import free_ports, studio_address
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -105,14 +104,8 @@ def test_the_car_studio_serves_its_page_from_the_wheel(venv: Path) -> None:
         command, cwd=venv.parents[1] / "empty", stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     try:
-        lines: list[str] = []
-        while not any("car studio on" in line for line in lines):
-            line = studio.stdout.readline()  # type: ignore[union-attr]
-            assert line, f"the command ended: {''.join(lines)}"
-            lines.append(line)
-        url = re.search(r"car studio on (http://127\.0\.0\.1:\d+/\?token=[\w-]+) ", lines[-1])
-        assert url is not None, lines[-1]
-        page = urllib.request.urlopen(url.group(1), timeout=10).read().decode()
+        _, address = studio_address(studio)
+        page = urllib.request.urlopen(address.group(1), timeout=10).read().decode()
         assert '<canvas id="map"' in page
     finally:
         studio.terminate()

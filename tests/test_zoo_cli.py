@@ -71,38 +71,15 @@ def test_train_selfreflect_ac_with_the_shipped_entry_then_enjoy(tmp_path) -> Non
     assert {"figures/steps_per_episode", "figures/parameters"} <= found["images"]
     assert {"weights/actor_forward", "weights/critic"} <= found["histograms"]
     assert "_hparams_/experiment" in found["hparams"]
-    enjoy = cli(
-        "enjoy",
-        "--algo",
-        "selfreflect_ac",
-        "--env",
-        "GridHoming-v0",
-        "-f",
-        "logs",
-        "-n",
-        "50",
-        "--no-render",
-        cwd=tmp_path,
-    )
+    enjoy_flags = ["--algo", "selfreflect_ac", "--env", "GridHoming-v0", "-f", "logs", "--no-render"]
+    enjoy = cli("enjoy", *enjoy_flags, "-n", "50", cwd=tmp_path)
     assert enjoy.returncode == 0, enjoy.stderr[-2000:]
     assert "GridHoming-v0.zip" in enjoy.stdout
     # A damaged model: one line that names it, no traceback.
     good = model.with_name("good.zip")
     model.rename(good)
     rewritten(good, model, "policy.pth", b"not a torch state")
-    damaged = cli(
-        "enjoy",
-        "--algo",
-        "selfreflect_ac",
-        "--env",
-        "GridHoming-v0",
-        "-f",
-        "logs",
-        "-n",
-        "5",
-        "--no-render",
-        cwd=tmp_path,
-    )
+    damaged = cli("enjoy", *enjoy_flags, "-n", "5", cwd=tmp_path)
     assert damaged.returncode == 2 and "Traceback" not in damaged.stderr, damaged.stderr[-2000:]
     assert "error: ValueError: cannot load the model" in damaged.stderr and "GridHoming-v0.zip" in damaged.stderr
 
