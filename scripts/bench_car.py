@@ -38,18 +38,19 @@ import numpy as np
 from sb3_selfreflect.envs.car.sonar_car import RANDOM_MAP_SEEDS
 from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, positive_int, report_failures, run_sweep
-from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS, build_model, effective_entry, evaluate_on_maps, zoo_entry
+from sb3_selfreflect.experiments.zoo import (
+    CAR_LEARNERS,
+    ZOO_CONFIGS,
+    build_model,
+    effective_entry,
+    evaluate_on_maps,
+    zoo_entry,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ZOO_CONFIGS
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
 SECTIONS = ("speed", "held_out", "u_family")
-# The U-trap family's learners: (rl-zoo3 algorithm, config file, frames stacked or None).
-U_FAMILY: dict[str, tuple[str, str, int | None]] = {
-    "A2C": ("a2c", "a2c.yml", None),
-    "A2C, 4 stacked frames": ("a2c", "a2c.yml", 4),
-    "RecurrentPPO": ("ppo_lstm", "ppo_lstm.yml", None),
-}
 
 
 def reference_success(policy: str, env_id: str, env_kwargs: dict[str, Any], map_seeds: list[int], seed: int) -> float:
@@ -167,7 +168,7 @@ def a2c_wall_clock(repeats: int) -> list[float]:
 
 def learning_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> None:
     """Training success (moving average over episodes) per run, coloured by variant."""
-    colours = dict(zip(U_FAMILY, ("tab:blue", "tab:orange", "tab:green")))
+    colours = dict(zip(CAR_LEARNERS, ("tab:blue", "tab:orange", "tab:green")))
     for run in runs:
         if not run["curve"]:
             continue
@@ -211,7 +212,7 @@ def held_out_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> bool:
 
 def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
-    entry = zoo_entry(CONFIGS / U_FAMILY.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
+    entry = zoo_entry(CONFIGS / CAR_LEARNERS.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
     env = gym.make(run["env_id"], **{**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]})
     env.reset(seed=0)
     return env.unwrapped.top_down(path=run["paths"][index])
@@ -293,7 +294,11 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument("--seeds", type=positive_int, default=10, help="training seeds on random maps (A2C)")
     parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
     parser.add_argument(
-        "--u-learners", nargs="*", choices=list(U_FAMILY), default=list(U_FAMILY), help="a subset of the U learners"
+        "--u-learners",
+        nargs="*",
+        choices=list(CAR_LEARNERS),
+        default=list(CAR_LEARNERS),
+        help="a subset of the U learners",
     )
     parser.add_argument(
         "--held-out-env", nargs="*", default=[], help="SonarCar-v0 KEY=VALUE overrides: observe_turning=true"
@@ -357,7 +362,7 @@ def main() -> None:
     overrides, hyper = key_values(args.u_env), key_values(args.u_hyper)
     if "u_family" in args.only:
         for variant in args.u_learners:
-            algo, algo_file, frames = U_FAMILY[variant]
+            algo, algo_file, frames = CAR_LEARNERS[variant]
             digest = configuration(algo_file, "SonarCarUTrap-v0", overrides, hyper)
             for seed in range(args.u_seeds):
                 kwargs = dict(variant=variant, algo=algo, algo_file=algo_file, env_id="SonarCarUTrap-v0")

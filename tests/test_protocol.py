@@ -19,6 +19,7 @@ from sb3_selfreflect import EpisodeRecord, SelfReflectAC
 from sb3_selfreflect.envs.homing.reflex import Reflex
 from sb3_selfreflect.envs.homing.visual_homing import shows_home_poster
 from sb3_selfreflect.experiments.protocol import (
+    REFLECTION_PRESET,
     ProtocolConfig,
     cooldown,
     copy_decisions,
@@ -289,3 +290,15 @@ def test_the_benchmark_pairs_variants_seed_by_seed(monkeypatch) -> None:
     assert line.startswith("A minus B, over 4 seeds: cool-down success +0.20 [+0.20, +0.20] (better on 4, worse on 0)")
     assert "training steps -200 [-200, -200] (ratio 0.84)" in line  # 4060 / 4860
     assert bench_protocol.paired(runs, [("A", "C")]) == []
+
+
+def test_every_variant_is_a_valid_run_of_the_protocol() -> None:
+    from sb3_selfreflect.experiments.variants import VARIANTS, variant_config
+
+    configs = {name: variant_config(name, 3, {"layout": "block"}) for name in VARIANTS}
+    assert all(config.seed == 3 for config in configs.values())
+    assert configs["SelfReflectAC (reflect + rewind)"] == ProtocolConfig(seed=3, env_kwargs={"layout": "block"})
+    # A variant's world entry goes over the command line's world; SB3's learners do not reflect.
+    assert configs["SelfReflectAC, no reflex"].env_kwargs == {"layout": "block", "reflex": None}
+    assert configs["SB3 PPO"].algo == "ppo" and configs["SB3 PPO"].reflection_kwargs is None
+    assert configs["SelfReflectAC, replay x5"].reflection_kwargs == {**REFLECTION_PRESET, "replay_sweeps": 5}

@@ -40,6 +40,14 @@ ALGO_ID = "selfreflect_ac"
 ZOO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
 # The sampler's hidden layers, by name (Optuna's categorical choices must be plain values).
 NET_ARCHS: dict[str, list[int]] = {"none": [], "small": [64, 64], "medium": [256, 256]}
+# The car's learners the U-trap benchmark compares (scripts/bench_car.py): (rl-zoo3 algorithm, shipped
+# config file, frames stacked or None).
+CAR_LEARNERS: dict[str, tuple[str, str, int | None]] = {
+    "A2C": ("a2c", "a2c.yml", None),
+    "A2C, 4 stacked frames": ("a2c", "a2c.yml", 4),
+    "RecurrentPPO": ("ppo_lstm", "ppo_lstm.yml", None),
+}
+
 # Keys of an rl-zoo3 YAML entry that are not hyperparameters of the algorithm.
 ZOO_KEYS = frozenset(
     {
