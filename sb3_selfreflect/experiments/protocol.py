@@ -13,7 +13,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.monitor import Monitor
@@ -25,6 +24,7 @@ from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.common.threads import torch_threads
 from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments.keywords import key_values
+from sb3_selfreflect.experiments.learners import make_algorithm
 from sb3_selfreflect.experiments.report import format_table, stage_summary
 from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback, figures, paper_hyperparameters
 from sb3_selfreflect.vision.features import DeepNRBFeatures, actor_learning_rate
@@ -229,9 +229,8 @@ def make_model(
                 **kwargs,
                 **paper_hyperparameters(actor_learning_rate=actor_learning_rate(features, config.actor_step)),
             }
-        return SelfReflectAC("BlendedPolicy", env, **common, **{**kwargs, **config.algo_kwargs})
-    algorithm = {"a2c": A2C, "ppo": PPO}[config.algo]
-    return algorithm("MlpPolicy", env, device="cpu", **common, **config.algo_kwargs)
+        return make_algorithm("selfreflect_ac", env, **common, **{**kwargs, **config.algo_kwargs})
+    return make_algorithm(config.algo, env, **common, **config.algo_kwargs)
 
 
 def cooldown(

@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
-from stable_baselines3 import A2C, DQN, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_selfreflect.selfreflect_ac import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.experiments.learners import make_algorithm
+from sb3_selfreflect.selfreflect_ac import SelfReflectionCallback
 
 
 @dataclass(frozen=True)
@@ -96,8 +96,8 @@ def make_learner(
         raise ValueError(f"learner {name!r} is unknown; expected one of {LEARNERS}")
     if name.startswith("SelfReflectAC"):
         callback = None if "no reflection" in name else SelfReflectionCallback(**reflection)
-        return SelfReflectAC("BlendedPolicy", env, seed=seed, **kwargs), callback
-    return {"A2C": A2C, "PPO": PPO, "DQN": DQN}[name]("MlpPolicy", env, seed=seed, device="cpu"), None
+        return make_algorithm("selfreflect_ac", env, seed, **kwargs), callback
+    return make_algorithm(name.lower(), env, seed), None
 
 
 def greedy_rate(model: BaseAlgorithm, env: gym.Env, task: Task) -> float:

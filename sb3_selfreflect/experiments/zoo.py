@@ -15,7 +15,6 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 import optuna
-import torch as th
 import yaml
 from rl_zoo3 import exp_manager, hyperparams_opt, utils
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -30,8 +29,7 @@ from stable_baselines3.common.vec_env import (
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the environment ids)
 from sb3_selfreflect.common.episodes import episode_success
-from sb3_selfreflect.common.schedules import as_schedule
-from sb3_selfreflect.experiments.keywords import literal_keywords
+from sb3_selfreflect.experiments.learners import make_algorithm
 from sb3_selfreflect.experiments.studies import StudyOptions, fail_stale_trials, is_database_url, study_storage
 from sb3_selfreflect.selfreflect_ac.selfreflect_ac import SelfReflectAC
 
@@ -217,8 +215,8 @@ def build_model(
 ) -> tuple[BaseAlgorithm, VecEnv]:
     """
     An SB3 model of rl-zoo3's algorithm ``algo`` and its (normalised, frame-stacked) training VecEnv,
-    as rl-zoo3 builds them from a YAML entry: ``policy_kwargs`` read as keyword literals (``nn.<class>``
-    allowed; rl-zoo3 itself runs the string through ``eval``), ``learning_rate`` a number or ``"lin_<initial>"``.
+    as rl-zoo3 builds them from a YAML entry, by :func:`~sb3_selfreflect.experiments.learners.make_algorithm`
+    (``policy_kwargs`` read as keyword literals, where rl-zoo3 itself runs the string through ``eval``).
 
     :param algo: a name of rl-zoo3's ``ALGOS`` (``a2c``, ``ppo_lstm``, ...; ``selfreflect_ac`` after :func:`register`)
     :param entry: the entry (:func:`zoo_entry`)
@@ -226,7 +224,7 @@ def build_model(
     :param seed: the run's seed
     :param frame_stack: frames stacked, unless the entry says (``None``: none)
     """
-    if algo not in utils.ALGOS:
+    if algo not in utils.ALGOS:  # before the world is built
         raise ValueError(f"algo={algo!r} is not one of rl-zoo3's algorithms ({', '.join(sorted(utils.ALGOS))})")
     entry = dict(entry)
     env_kwargs = entry.pop("env_kwargs", None) or {}
@@ -237,11 +235,7 @@ def build_model(
         venv = VecNormalize(venv, gamma=entry.get("gamma", 0.99))
     if frame_stack:
         venv = VecFrameStack(venv, frame_stack)
-    if isinstance(entry.get("policy_kwargs"), str):
-        entry["policy_kwargs"] = literal_keywords(entry["policy_kwargs"], {"nn": th.nn})
-    if isinstance(entry.get("learning_rate"), str):
-        entry["learning_rate"] = as_schedule(entry["learning_rate"], "learning_rate")
-    return utils.ALGOS[algo](env=venv, seed=seed, device="cpu", **entry), venv
+    return make_algorithm(algo, venv, seed, algorithms=utils.ALGOS, **entry), venv
 
 
 def evaluate_on_maps(
