@@ -48,7 +48,6 @@ from sb3_selfreflect.experiments.zoo import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = ZOO_CONFIGS
 HELD_OUT = [RANDOM_MAP_SEEDS[1] + i for i in range(20)]
 SECTIONS = ("speed", "held_out", "u_family")
 
@@ -104,7 +103,7 @@ def train_and_evaluate(
 
     th.set_num_threads(1)  # a job a core: the sweep runs them side by side
 
-    entry = effective_entry(CONFIGS / algo_file, env_id, env_overrides or {}, hyper_overrides or {})
+    entry = effective_entry(ZOO_CONFIGS / algo_file, env_id, env_overrides or {}, hyper_overrides or {})
     model, venv = build_model(algo, entry, env_id, seed, frame_stack)
     env_kwargs = entry.get("env_kwargs") or {}
     curve: list[tuple[int, float]] = []
@@ -156,7 +155,7 @@ def a2c_wall_clock(repeats: int) -> list[float]:
     import torch as th
 
     th.set_num_threads(1)
-    entry = zoo_entry(CONFIGS / "a2c.yml", "SonarCar-v0")
+    entry = zoo_entry(ZOO_CONFIGS / "a2c.yml", "SonarCar-v0")
     times = []
     for seed in range(repeats):
         model, _ = build_model("a2c", entry, "SonarCar-v0", seed)
@@ -212,7 +211,7 @@ def held_out_curves(runs: list[dict[str, Any]], axis: Any, title: str) -> bool:
 
 def trajectory(run: dict[str, Any], index: int) -> np.ndarray:
     """The top-down picture (RGB) of ``run``'s ``index``-th evaluation episode."""
-    entry = zoo_entry(CONFIGS / CAR_LEARNERS.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
+    entry = zoo_entry(ZOO_CONFIGS / CAR_LEARNERS.get(run["variant"], ("a2c", "a2c.yml", None))[1], run["env_id"])
     env = gym.make(run["env_id"], **{**(entry.get("env_kwargs") or {}), "map_seed": run["maps"][index]})
     env.reset(seed=0)
     return env.unwrapped.top_down(path=run["paths"][index])
@@ -286,7 +285,7 @@ def pictures(runs: list[dict[str, Any]], out: Path) -> None:
 
 def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hyper_overrides: dict[str, Any]) -> str:
     """A short digest of the entry a job trains with, so results of another configuration never mix in."""
-    return digest(effective_entry(CONFIGS / algo_file, env_id, env_overrides, hyper_overrides))
+    return digest(effective_entry(ZOO_CONFIGS / algo_file, env_id, env_overrides, hyper_overrides))
 
 
 def parser() -> argparse.ArgumentParser:
@@ -378,7 +377,7 @@ def main() -> None:
         mine = [r for r in runs if r["env_id"] == env_id]
         if not mine:
             continue
-        entry = zoo_entry(CONFIGS / "a2c.yml", env_id)
+        entry = zoo_entry(ZOO_CONFIGS / "a2c.yml", env_id)
         walk = [reference_success("random", env_id, entry.get("env_kwargs") or {}, HELD_OUT, seed) for seed in range(3)]
         steer = reference_success("steer", env_id, entry.get("env_kwargs") or {}, HELD_OUT, 0)
         record[f"{env_id}_references"] = dict(random=walk, steer=steer)

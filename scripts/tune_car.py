@@ -33,15 +33,14 @@ import optuna
 from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.studies import fail_stale_trials, study_storage
 from sb3_selfreflect.experiments.sweep import positive_int
-from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS as CONFIGS
-from sb3_selfreflect.experiments.zoo import build_model, evaluate_on_maps, zoo_entry
+from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS, build_model, evaluate_on_maps, zoo_entry
 
 VALIDATION = [900_000 + i for i in range(20)]
 
 
 def sample_a2c(trial: optuna.Trial) -> dict[str, Any]:
     """An a2c.yml ``SonarCar-v0`` entry with the sampled hyperparameters."""
-    entry = zoo_entry(CONFIGS / "a2c.yml", "SonarCar-v0")
+    entry = zoo_entry(ZOO_CONFIGS / "a2c.yml", "SonarCar-v0")
     entry.update(
         n_steps=trial.suggest_categorical("n_steps", [4, 5, 8, 16]),
         gamma=1 - trial.suggest_float("one_minus_gamma", 0.005, 0.1, log=True),
@@ -58,7 +57,7 @@ def sample_a2c(trial: optuna.Trial) -> dict[str, Any]:
 
 def sample_ppo_lstm(trial: optuna.Trial) -> dict[str, Any]:
     """A ppo_lstm.yml ``SonarCarUTrap-v0`` entry with the sampled hyperparameters and shaping."""
-    entry = zoo_entry(CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0")
+    entry = zoo_entry(ZOO_CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0")
     n_envs = trial.suggest_categorical("n_envs", [8, 16])
     n_steps = trial.suggest_categorical("n_steps", [32, 64, 128, 256])
     learning_rate = trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True)

@@ -10,7 +10,6 @@ import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect.experiments.zoo import ZOO_CONFIGS, build_model, evaluate_on_maps, zoo_entry
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
-CONFIGS = ZOO_CONFIGS
 
 
 @pytest.fixture
@@ -45,7 +44,7 @@ def test_a_curriculum_trains_shallow_and_the_held_out_maps_keep_their_depth() ->
     from sb3_selfreflect.envs.car.car_maps import u_trap_map
 
     kwargs = {"approach_reward": 0.1, "depth_curriculum": 50}
-    entry = {**zoo_entry(CONFIGS / "a2c.yml", "SonarCarUTrap-v0"), "env_kwargs": kwargs, "n_envs": 2}
+    entry = {**zoo_entry(ZOO_CONFIGS / "a2c.yml", "SonarCarUTrap-v0"), "env_kwargs": kwargs, "n_envs": 2}
     model, venv = build_model("a2c", entry, "SonarCarUTrap-v0", seed=0)
     assert venv.get_attr("depth_curriculum") == [50, 50]
     success, paths = evaluate_on_maps(model, venv, "SonarCarUTrap-v0", kwargs, [1_000_003, 1_000_004])
@@ -96,13 +95,13 @@ def test_a_held_out_curve_leaves_the_training_as_it_was(scripts, tmp_path) -> No
 
 
 def test_an_entry_with_a_bad_rate_or_keywords_is_refused_by_name() -> None:
-    entry = {**zoo_entry(CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0"), "learning_rate": "3e-4"}
+    entry = {**zoo_entry(ZOO_CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0"), "learning_rate": "3e-4"}
     with pytest.raises(ValueError, match=r"learning_rate='3e-4': expected a number, a callable or 'lin_"):
         build_model("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
-    entry = {**zoo_entry(CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0"), "policy_kwargs": "dict(x=__import__('os'))"}
+    entry = {**zoo_entry(ZOO_CONFIGS / "ppo_lstm.yml", "SonarCarUTrap-v0"), "policy_kwargs": "dict(x=__import__('os'))"}
     with pytest.raises(ValueError, match="is not a literal"):
         build_model("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
     with pytest.raises(ValueError, match=r"a2c\.yml: no entry 'Nowhere-v0'"):
-        zoo_entry(CONFIGS / "a2c.yml", "Nowhere-v0")
+        zoo_entry(ZOO_CONFIGS / "a2c.yml", "Nowhere-v0")
     with pytest.raises(ValueError, match="is not one of rl-zoo3's algorithms"):
         build_model("nope", {}, "SonarCar-v0", seed=0)

@@ -49,6 +49,9 @@ def test_the_shipped_entries_are_the_default_config_file() -> None:
     assert with_shipped_config([*flags, "--conf-file", "mine.yml"]) == [*flags, "--conf-file", "mine.yml"]
     # rl-zoo3's own entries stay its own: the shipped a2c.yml has no CartPole.
     assert with_shipped_config(["--algo", "a2c", "--env", "CartPole-v1"]) == ["--algo", "a2c", "--env", "CartPole-v1"]
+    # --algo names a file of the folder only as a plain name, never a path out of it.
+    outside = ["--algo", "../zoo_configs/selfreflect_ac", "--env", "GridHoming-v0"]
+    assert with_shipped_config(outside) == outside
 
 
 def test_train_selfreflect_ac_with_the_shipped_entry_then_enjoy(tmp_path) -> None:

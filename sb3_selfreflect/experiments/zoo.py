@@ -181,8 +181,10 @@ def register() -> None:
 
 def shipped_config(algo: str, env_id: str | None) -> Path | None:
     """:return: the shipped ``zoo_configs/<algo>.yml`` when it has an entry for ``env_id``, else ``None``"""
+    if env_id is None or not algo.isidentifier():  # a name, not a path out of the folder
+        return None
     path = ZOO_CONFIGS / f"{algo}.yml"
-    if env_id is None or not path.is_file():
+    if not path.is_file():
         return None
     return path if env_id in (yaml.safe_load(path.read_text()) or {}) else None
 

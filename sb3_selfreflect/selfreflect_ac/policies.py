@@ -141,8 +141,9 @@ class BlendedPolicy(BasePolicy):
     The learning step differentiates V(s) for one state at a time; for a network of linear layers, the
     activations of :data:`CLOSED_FORM_ACTIVATIONS` and layer norms on a features extractor without
     parameters (every network this class builds from its own options), the policy writes that
-    gradient out itself, with autograd's formulas: a tenth of the time of an autograd pass on these
-    small networks. Any other module, or a subclass that changes :meth:`q_values` or
+    gradient out itself, by autograd's own backward kernels: the same numbers, in less than half the
+    time of autograd's forward and backward on these small networks (208 against 489 µs a step on
+    GridHoming-v0's). Any other module, or a subclass that changes :meth:`q_values` or
     :meth:`value_from_q`, is differentiated by autograd.
     """
 
