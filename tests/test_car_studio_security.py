@@ -388,7 +388,7 @@ def test_saved_configurations_read_as_rl_zoo_reads_them_without_evaluating(tmp_p
     from sb3_selfreflect.studio.car_models import saved_hyperparams
 
     (tmp_path / "config.yml").write_text(f"frame_stack: 4\nnormalize: {normalize}\n")
-    expected = get_saved_hyperparams(str(tmp_path), norm_reward=True, test_mode=False)  # rl-zoo3 eval()s strings
+    expected = get_saved_hyperparams(str(tmp_path), norm_reward=True, test_mode=False)  # rl-zoo3 runs the strings
     assert saved_hyperparams(tmp_path) == expected
 
 

@@ -71,6 +71,21 @@ def test_the_model_the_records_and_the_protocol_share_it() -> None:
     model.learn(4)
     assert model.episode_history and not any(e.success for e in model.episode_history)
     assert all(e.truncated for e in model.episode_history)
+    assert not any(e.judged_success for e in model.episode_history)
+
+
+@pytest.mark.parametrize(("key", "judged"), [(None, True), ("is_success", False)])
+def test_the_models_record_holds_the_worlds_success_beside_its_own_judgement(key: str | None, judged: bool) -> None:
+    # A false stop: the learner ends the episode believing it arrived; the world says it did not.
+    class FalseStop(ScriptedFeatureEnv):
+        def step(self, action):
+            observation, reward, terminated, truncated, info = super().step(action)
+            return observation, reward, terminated, truncated, {**info, "is_success": False}
+
+    features = np.random.default_rng(0).uniform(0, 1, (4, 3))
+    model = SelfReflectAC("BlendedPolicy", FalseStop(features, np.array([0.1, 0.2, 0.9])), success_key=key, seed=0)
+    model.learn(100, callback=StopTrainingOnMaxEpisodes(2))
+    assert [(e.success, e.judged_success, e.truncated) for e in model.episode_history] == [(False, judged, False)] * 2
 
 
 def test_the_model_records_every_episode_with_its_timestep() -> None:

@@ -26,12 +26,19 @@ def test_rl_zoo3_keyword_strings_are_read_as_literals_and_torch_classes() -> Non
     }
     assert literal_keywords("{'norm_obs': True, 'clip_obs': 10.0}") == {"norm_obs": True, "clip_obs": 10.0}
     assert literal_keywords("dict(lstm_hidden_size=64)") == {"lstm_hidden_size": 64}
+    signed = literal_keywords("dict(a=-3, b=+1.5, c=None, d=(1, 'x'), e=[-1e-3], f=b'z')")
+    assert signed == {"a": -3, "b": 1.5, "c": None, "d": (1, "x"), "e": [-0.001], "f": b"z"}
+    assert type(signed["a"]) is int and type(signed["d"]) is tuple
 
 
 @pytest.mark.parametrize(
     ("text", "message"),
     [
         ("dict(x=__import__('os').system('true'))", "is not a literal"),
+        ("dict(x=1 + 2)", "is not a literal"),
+        ("dict(x=-'a')", "is not a literal"),
+        ("dict(x=-True)", "is not a literal"),
+        ("dict(x=not 1)", "is not a literal"),
         ("dict(activation_fn=nn.ReLU)", "is not a literal"),  # no namespace given: nn is unknown
         ("dict(f=nn.functional)", "is not a class of nn"),
         ("dict(**other)", r"positional or \*\* arguments"),

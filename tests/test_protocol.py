@@ -22,7 +22,6 @@ from sb3_selfreflect.experiments.protocol import (
     REFLECTION_PRESET,
     ProtocolConfig,
     cooldown,
-    copy_decisions,
     protocol_record,
     protocol_world,
     run_protocol,
@@ -61,7 +60,13 @@ def test_protocol_writes_records_stages_figures_and_logs(tmp_path, capsys, algo:
     assert (tmp_path / "fig4_parameters.png").exists() == (algo == "selfreflect_ac")
     assert (tmp_path / "features.npz").exists() and (tmp_path / "model.zip").exists()
     if algo == "selfreflect_ac":  # ε anneals over the training episodes, not over SB3's step budget
-        assert SelfReflectAC.load(tmp_path / "model.zip").exploration_episodes == 3
+        model = SelfReflectAC.load(tmp_path / "model.zip")
+        assert model.exploration_episodes == 3
+        # One record an episode: a training record is the model's own, its decision and judgement
+        # included, with the world's ground truth added.
+        assert [e.to_dict() for e in model.episode_history] == records[:3]
+        assert all(r["judged_success"] is not None for r in records[:3])
+        assert all(r["judged_success"] is None for r in records[3:])
     assert list((tmp_path / "tensorboard").rglob("events.out.tfevents*"))
     table = format_table([EpisodeRecord.from_dict(r) for r in records], result["stages"], result["seconds"])
     assert "stage 3: cool-down" in table and table.count("\n") >= 8
@@ -96,17 +101,6 @@ def test_the_same_seed_gives_the_same_records_on_any_threads_and_load(tmp_path) 
         assert np.array_equal(one[name], two[name]), f"features.npz's {name} differs with the threads"
     assert runs[0]["records"] == runs[1]["records"]
     assert runs[0]["home_threshold"] == runs[1]["home_threshold"]
-
-
-def test_the_models_decisions_go_on_the_training_records() -> None:
-    records = [EpisodeRecord(i, 10, 0.0, False, False, True) for i in range(3)]
-    history = [
-        EpisodeRecord(i, 10, 0.0, False, False, True, decision=d) for i, d in enumerate(["reflect", None, "rewind"])
-    ]
-    copy_decisions(records, history)
-    assert [r.decision for r in records] == ["reflect", None, "rewind"]
-    with pytest.raises(ValueError, match="recorded episodes \\[0, 1, 2\\], the model \\[0, 1\\]"):
-        copy_decisions(records, history[:2])
 
 
 def test_the_cooldown_acts_greedily_and_does_not_learn() -> None:

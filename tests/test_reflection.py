@@ -12,7 +12,7 @@ from sb3_selfreflect import EpisodeRecord, PaperRule, SelfReflectAC, SelfReflect
 
 
 def record(index: int, length: int, success: bool = True) -> EpisodeRecord:
-    return EpisodeRecord(index, length, 0.0, success, not success, True, 0)
+    return EpisodeRecord(index, length, 0.0, success, not success, True, 0, judged_success=success)
 
 
 def history(lengths: list[int], failed: tuple[int, ...] = ()) -> list[EpisodeRecord]:
@@ -22,6 +22,16 @@ def history(lengths: list[int], failed: tuple[int, ...] = ()) -> list[EpisodeRec
 def decide(rule: PaperRule, lengths: list[int], failed: tuple[int, ...] = ()) -> list:
     episodes = history(lengths, failed)
     return [rule(episode, episodes[:i]) for i, episode in enumerate(episodes)]
+
+
+def test_the_rule_decides_by_the_learners_judgement_not_the_worlds_ground_truth() -> None:
+    rule = PaperRule(rewind_after=0)
+    past = [record(0, 30), record(1, 20)]
+    believed = EpisodeRecord(2, 10, 0.0, False, False, True, 0, judged_success=True)  # a false stop
+    doubted = EpisodeRecord(2, 10, 0.0, True, False, True, 0, judged_success=False)
+    assert rule(believed, past) == "reflect" and rule(doubted, past) == "rewind"
+    never_judged = [EpisodeRecord(i, 10, 0.0, True, False, True, 0) for i in range(2)]
+    assert rule(doubted, never_judged) is None  # no past success the learner saw: no rewind yet
 
 
 def decide_and_record(rule: PaperRule, lengths: list[int], failed: tuple[int, ...] = ()) -> list:

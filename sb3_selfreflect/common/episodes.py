@@ -47,13 +47,19 @@ class EpisodeRecord:
     :param index: 0-based episode number (:attr:`number` counts from 1, as the paper does)
     :param length: number of steps
     :param episode_return: sum of rewards
-    :param success: reached the goal (:func:`episode_success`)
+    :param success: reached the goal, as the world reports it (:func:`episode_success` by
+        ``info["is_success"]``: in a simulation, ground truth)
     :param truncated: ended by the time limit rather than by the task
     :param learned: learning was enabled during the episode (a cool-down episode is not)
     :param end_timestep: ``num_timesteps`` of the model when the episode ended (``None``: not counted)
     :param decision: what was done with its learning afterwards: ``"reflect"``, ``"rewind"`` or ``None``
     :param end_info: what the world reported at the end that the record keeps (e.g. the ground
         truth ``distance_to_home`` of a simulation), JSON-ready
+    :param judged_success: success as the learner judged it, by its own ``success_key``
+        (SelfReflectAC's): what its reflection decides by. It differs from :attr:`success` where the
+        learner may not read the world's ground truth: a robot that stops where its home test fires
+        judged its episode a success, which a false stop was not. ``None``: no learner judged it
+        (an episode run outside ``learn``)
     """
 
     index: int
@@ -65,6 +71,7 @@ class EpisodeRecord:
     end_timestep: int | None = None
     decision: Decision = None
     end_info: dict[str, Any] = field(default_factory=dict)
+    judged_success: bool | None = None
 
     @property
     def number(self) -> int:
@@ -114,5 +121,13 @@ class EpisodeRecord:
             truncated=truncated,
             learned=learned,
             end_timestep=end_timestep,
-            end_info={key: _plain(info[key]) for key in keep if key in info},
-        )
+        ).keep(info, keep)
+
+    def keep(self, info: dict[str, Any], keys: Sequence[str]) -> "EpisodeRecord":
+        """
+        Keep in :attr:`end_info` those of ``keys`` that the episode's last ``info`` holds, JSON-ready.
+
+        :return: this record
+        """
+        self.end_info.update({key: _plain(info[key]) for key in keys if key in info})
+        return self

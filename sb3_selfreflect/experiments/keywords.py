@@ -69,7 +69,14 @@ def _literal(node: ast.expr, namespace: Mapping[str, Any]) -> Any:
         if not isinstance(found, type):
             raise ValueError(f"{node.value.id}.{node.attr} is not a class of {node.value.id}")
         return found
-    try:
-        return ast.literal_eval(node)
-    except ValueError as error:
-        raise ValueError(f"{ast.unparse(node)!r} is not a literal") from error
+    if isinstance(node, ast.Constant):
+        return node.value
+    if (
+        isinstance(node, ast.UnaryOp)
+        and isinstance(node.op, ast.USub | ast.UAdd)
+        and isinstance(node.operand, ast.Constant)
+    ):
+        number = node.operand.value
+        if type(number) in (int, float):
+            return -number if isinstance(node.op, ast.USub) else number  # type: ignore[operator]
+    raise ValueError(f"{ast.unparse(node)!r} is not a literal")

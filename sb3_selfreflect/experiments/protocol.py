@@ -165,21 +165,6 @@ def protocol_record(index: int, info: dict[str, Any], truncated: bool, **kwargs:
     return EpisodeRecord.from_info(index, info, truncated, keep=GROUND_TRUTH_KEYS, **kwargs)
 
 
-def copy_decisions(records: list[EpisodeRecord], history: list[EpisodeRecord]) -> None:
-    """
-    Put SelfReflectAC's reflect/rewind decisions (its ``episode_history``) on the protocol's
-    training records, in place: the callback decides after the recorder has written an episode.
-
-    :raises ValueError: when the two lists do not hold the same episodes
-    """
-    if [r.index for r in records] != [e.index for e in history]:
-        raise ValueError(
-            f"the protocol recorded episodes {[r.index for r in records]}, the model {[e.index for e in history]}"
-        )
-    for record, episode in zip(records, history):
-        record.decision = episode.decision
-
-
 def show_episode(progress: tqdm, record: EpisodeRecord) -> None:
     """Advance the progress bar by one episode and show how it ended."""
     progress.update(1)
@@ -188,8 +173,10 @@ def show_episode(progress: tqdm, record: EpisodeRecord) -> None:
 
 class EpisodeRecorder(BaseCallback):
     """
-    Keeps an :class:`EpisodeRecord` with the ground truth of every training episode, logs it, and
-    shows it on ``progress``.
+    Keeps the one :class:`EpisodeRecord` of every training episode, with the world's ground truth
+    at its end, logs it, and shows it on ``progress``. SelfReflectAC's record of the episode (in its
+    ``episode_history``, which its reflection decides by and marks) is that record, the ground
+    truth added to it; another algorithm's is built here.
 
     :param progress: the protocol's progress bar
     """
@@ -202,13 +189,16 @@ class EpisodeRecorder(BaseCallback):
     def _on_step(self) -> bool:
         if self.locals["dones"][0]:
             info = self.locals["infos"][0]
-            record = protocol_record(
-                len(self.records),
-                info,
-                truncated=bool(info.get("TimeLimit.truncated", False)),
-                learned=True,
-                end_timestep=self.num_timesteps,
-            )
+            if isinstance(self.model, SelfReflectAC):
+                record = self.model.episode_history[-1].keep(info, GROUND_TRUTH_KEYS)
+            else:
+                record = protocol_record(
+                    len(self.records),
+                    info,
+                    truncated=bool(info.get("TimeLimit.truncated", False)),
+                    learned=True,
+                    end_timestep=self.num_timesteps,
+                )
             self.records.append(record)
             show_episode(self.progress, record)
             self.logger.record("protocol/steps", float(record.length))
@@ -298,8 +288,6 @@ def run_protocol(config: ProtocolConfig, out_dir: str | Path, verbose: bool = Tr
         tb_log_name=config.algo,
     )
     records = recorder.records
-    if isinstance(model, SelfReflectAC):
-        copy_decisions(records, model.episode_history)
     model.save(out / "model.zip")
     trained = time.perf_counter()
     records += cooldown(model, env, config.cooldown_episodes, len(records), progress)

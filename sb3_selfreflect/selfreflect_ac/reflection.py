@@ -29,6 +29,9 @@ class PaperRule:
     from parameters a rewind just restored. ``PaperRule(rewind_needs_success=False,
     max_consecutive_rewinds=None)`` is the paper's rule to the letter.
 
+    Success is the learner's own judgement (:attr:`EpisodeRecord.judged_success`), never the
+    world's ground truth.
+
     :param rewind_after: number of initial episodes that are never rewound (the paper's j)
     :param reflect_after: number of initial episodes that are never reflected on (the paper's
         stage 1: no reflection before episode 10, ``reflect_after=9``)
@@ -67,10 +70,10 @@ class PaperRule:
         lengths = sorted(e.length for e in compared)
         may_rewind = (
             len(past) >= self.rewind_after
-            and (not self.rewind_needs_success or any(e.success for e in past))
+            and (not self.rewind_needs_success or any(e.judged_success for e in past))
             and (self.max_consecutive_rewinds is None or self._trailing_rewinds(past) < self.max_consecutive_rewinds)
         )
-        if not episode.success:
+        if not episode.judged_success:
             return "rewind" if may_rewind else None
         if len(past) >= self.reflect_after and (
             episode.length <= lengths[self.reflect_rank - 1]
@@ -187,5 +190,5 @@ class SelfReflectionCallback(BaseCallback):
         else:
             return True
         if self.verbose >= 1:
-            print(f"episode {episode.index}: {decision} (length {episode.length}, success {episode.success})")
+            print(f"episode {episode.index}: {decision} (length {episode.length}, success {episode.judged_success})")
         return True

@@ -128,10 +128,12 @@ class SelfReflectAC(BaseAlgorithm):
         (Shamir & Zhang, 2013), which averages out the noise that one-sample updates carry in a
         stochastic world. Learning, reflection and rewind change the learning parameters only; the
         average follows them. ``None``: :meth:`predict` acts with the learning parameters (the paper)
-    :param success_key: the ``info`` key that tells, at an episode's end, whether it succeeded (SB3's
-        ``"is_success"``); when absent, or with ``None``, success is "terminated, not truncated"
-        (a simulated world's ``is_success`` is ground truth the robot would not have); an episode
-        cut by the time limit never succeeded (:func:`~sb3_selfreflect.common.episodes.episode_success`)
+    :param success_key: the ``info`` key by which the learner judges, at an episode's end, whether
+        it succeeded (SB3's ``"is_success"``), the judgement its reflection decides by; when absent,
+        or with ``None``, success is "terminated, not truncated" (a simulated world's ``is_success``
+        is ground truth the robot would not have); an episode cut by the time limit never succeeded
+        (:func:`~sb3_selfreflect.common.episodes.episode_success`). Each record in
+        :attr:`episode_history` keeps both: the world's ``success`` and this ``judged_success``
     :param stats_window_size: window of the rollout statistics (episode reward, length, success)
     :param tensorboard_log: TensorBoard log folder (``None``: no TensorBoard)
     :param policy_kwargs: keyword arguments of the policy
@@ -654,15 +656,19 @@ class SelfReflectAC(BaseAlgorithm):
         self._decision_pending = False
 
     def _end_episode(self, info: dict[str, Any], truncated: bool, learned: bool) -> None:
+        # The return as SB3's Monitor counted it (the rewards as the world gave them, what
+        # rollout/ep_rew_mean shows), where there is one; the buffer's float32 rewards otherwise.
+        monitored = info.get("episode")
         self.episode_history.append(
             EpisodeRecord(
                 index=len(self.episode_history),
                 length=self._episode_length,
-                episode_return=self._episode_return,
-                success=episode_success(info, truncated, self.success_key),
+                episode_return=float(monitored["r"]) if monitored else self._episode_return,
+                success=episode_success(info, truncated),
                 truncated=truncated,
                 learned=learned,
                 end_timestep=self.num_timesteps,
+                judged_success=episode_success(info, truncated, self.success_key),
             )
         )
         self._episode_num += 1
