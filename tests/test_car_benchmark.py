@@ -4,6 +4,7 @@ from pathlib import Path
 
 import optuna
 import pytest
+import torch as th
 from rl_zoo3.utils import linear_schedule
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
@@ -21,19 +22,73 @@ def scripts(monkeypatch):
     return bench_car, tune_car
 
 
-def test_the_recurrent_ppo_space_builds_what_it_samples(scripts) -> None:
+def hidden_widths(module) -> list[int]:
+    return [layer.out_features for layer in module if isinstance(layer, th.nn.Linear)]
+
+
+# Each space's values (none of them its YAML entry's) and how to read each back from the built
+# model and its envs: what a trial draws must be what the model runs with.
+SPACE_CHECKS = {
+    "a2c": (
+        "SonarCar-v0",
+        dict(n_steps=16, one_minus_gamma=0.02, gae_lambda=0.85, learning_rate=1.5e-3, ent_coef=3e-4,
+             vf_coef=0.3, max_grad_norm=1.7, width=128),
+        {
+            "n_steps": lambda m, v: m.n_steps,
+            "one_minus_gamma": lambda m, v: 1 - m.gamma,
+            "gae_lambda": lambda m, v: m.gae_lambda,
+            "learning_rate": lambda m, v: m.lr_schedule(0.3),
+            "ent_coef": lambda m, v: m.ent_coef,
+            "vf_coef": lambda m, v: m.vf_coef,
+            "max_grad_norm": lambda m, v: m.max_grad_norm,
+            "width": lambda m, v: max(set(hidden_widths(m.policy.mlp_extractor.policy_net))),
+        },
+    ),
+    "ppo_lstm": (
+        "SonarCarUTrap-v0",
+        dict(n_envs=16, n_steps=32, learning_rate=1e-3, lr_schedule="linear", shaping=0.05, n_minibatches=2,
+             n_epochs=2, one_minus_gamma=0.02, gae_lambda=0.9, ent_coef=2e-3, lstm_hidden_size=32, n_lstm_layers=2),
+        {
+            "n_envs": lambda m, v: v.num_envs,
+            "n_steps": lambda m, v: m.n_steps,
+            "learning_rate": lambda m, v: m.lr_schedule(1.0),
+            "lr_schedule": lambda m, v: "linear" if m.lr_schedule(0.5) < m.lr_schedule(1.0) else "constant",
+            "shaping": lambda m, v: v.get_attr("approach_reward")[0],
+            "n_minibatches": lambda m, v: m.n_steps * v.num_envs // m.batch_size,
+            "n_epochs": lambda m, v: m.n_epochs,
+            "one_minus_gamma": lambda m, v: 1 - m.gamma,
+            "gae_lambda": lambda m, v: m.gae_lambda,
+            "ent_coef": lambda m, v: m.ent_coef,
+            "lstm_hidden_size": lambda m, v: m.policy.lstm_actor.hidden_size,
+            "n_lstm_layers": lambda m, v: m.policy.lstm_actor.num_layers,
+        },
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("algo", sorted(SPACE_CHECKS))
+def test_every_value_a_car_space_draws_reaches_the_model(scripts, algo: str) -> None:
     _, tune_car = scripts
-    params = dict(
-        n_envs=8, n_steps=32, learning_rate=1e-3, lr_schedule="linear", shaping=0.05, n_minibatches=2, n_epochs=2,
-        one_minus_gamma=0.02, gae_lambda=0.9, ent_coef=1e-3, lstm_hidden_size=32, n_lstm_layers=2,
-    )  # fmt: skip
+    env_id, params, read_back = SPACE_CHECKS[algo]
+    entry = zoo_entry(ZOO_CONFIGS / f"{algo}.yml", env_id)
+    assert all(entry.get(name) != value for name, value in params.items()), "a check value equals the YAML's"
+    trial = optuna.trial.FixedTrial(params)
+    entry = tune_car.sample(trial, algo, 1000, {"observe_turning": True})
+    assert set(trial.params) == set(read_back), "a drawn value no check reads"
+    model, venv = build_model(algo, entry, env_id, seed=0)
+    for name, value in trial.params.items():
+        assert read_back[name](model, venv) == (pytest.approx(value) if isinstance(value, float) else value), name
+    assert entry["n_timesteps"] == 1000 and venv.get_attr("observe_turning") == [True] * venv.num_envs
+
+
+def test_the_recurrent_ppo_space_writes_rl_zoos_schedule_and_the_articles_shaping(scripts) -> None:
+    _, tune_car = scripts
+    _, params, _ = SPACE_CHECKS["ppo_lstm"]
     entry = tune_car.sample(optuna.trial.FixedTrial(params), "ppo_lstm", 1000, {"observe_turning": True})
     assert entry["env_kwargs"] == {"approach_reward": 0.05, "life_penalty": -0.1, "observe_turning": True}
-    assert entry["n_timesteps"] == 1000 and entry["learning_rate"] == "lin_0.001"
+    assert entry["learning_rate"] == "lin_0.001"
     model, venv = build_model("ppo_lstm", entry, "SonarCarUTrap-v0", seed=0)
-    assert model.batch_size == 128 and model.n_steps == 32 and venv.num_envs == 8 and model.gamma == 0.98
-    lstm = model.policy.lstm_actor
-    assert (lstm.hidden_size, lstm.num_layers) == (32, 2) and venv.observation_space.shape == (5,)
+    assert venv.observation_space.shape == (5,) and venv.get_attr("life_penalty") == [-0.1] * venv.num_envs
     # rl-zoo3's "lin_<initial>": the rate falls linearly with the progress remaining, as in its own parser.
     for progress in (1.0, 0.5, 0.1):
         assert model.lr_schedule(progress) == pytest.approx(linear_schedule(1e-3)(progress))

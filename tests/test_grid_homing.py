@@ -78,6 +78,25 @@ def test_oracle_counts_the_fewest_actions_around_the_barrier() -> None:
     assert env.shortest_path_length((0, 1), WEST) == 1 and env.shortest_path_length((0, 1), EAST) == 3
 
 
+def test_the_oracle_counts_the_cells_and_the_fewest_turns_from_every_cell_and_heading() -> None:
+    # An open 7 × 7 grid, home in the middle: |Δrow| + |Δcolumn| forward steps, and the turns to face
+    # one needed direction (0, 1 or 2), or to face one of two and then the other (+1).
+    env = GridHomingEnv(layout=["." * 7] * 3 + ["...G..."] + ["." * 7] * 2 + ["S......"])
+    goal = np.array(env.goal)
+
+    def turns(heading: int, direction: int) -> int:
+        return min((heading - direction) % 4, (direction - heading) % 4)
+
+    for row in range(7):
+        for column in range(7):
+            d_row, d_column = goal - (row, column)
+            needed = [NORTH if d_row < 0 else SOUTH] * bool(d_row) + [WEST if d_column < 0 else EAST] * bool(d_column)
+            for heading in range(4):
+                turning = min((turns(heading, d) for d in needed), default=0) + (len(needed) == 2)
+                expected = abs(d_row) + abs(d_column) + turning
+                assert env.shortest_path_length((row, column), heading) == expected, (row, column, heading)
+
+
 def test_slip_and_random_start_heading_are_seeded() -> None:
     headings = {GridHomingEnv(random_start_heading=True).reset(seed=s)[1]["heading"] for s in range(20)}
     assert headings == {NORTH, EAST, SOUTH, WEST}

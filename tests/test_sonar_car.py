@@ -191,6 +191,33 @@ def test_sand_slows_the_car() -> None:
     assert env.x - before == pytest.approx(0.2 * env.sand_speed_factor)
 
 
+SAND_PATCH = [((3.0, 2.0), (5.0, 2.0), (5.0, 4.0), (3.0, 4.0))]
+EAST, NORTH, WEST, SOUTH = 0.0, math.pi / 2, math.pi, -math.pi / 2
+
+
+@pytest.mark.parametrize(
+    ("start", "lands_on_sand"),
+    [
+        ((2.94, 3.0, EAST), True), ((5.06, 3.0, WEST), True), ((4.0, 1.94, NORTH), True),
+        ((4.0, 4.06, SOUTH), True), ((3.01, 3.0, WEST), False), ((4.99, 3.0, EAST), False),
+        ((4.0, 2.01, SOUTH), False), ((4.0, 3.99, NORTH), False),
+    ],
+)  # fmt: skip
+def test_a_move_is_charged_for_the_terrain_it_ends_on_at_the_speed_of_the_one_it_starts_on(
+    start: tuple[float, float, float], lands_on_sand: bool
+) -> None:
+    env = scripted(sand=SAND_PATCH, start=start)
+    before = np.array(start[:2])
+    _, reward, _, _, info = env.step(0)
+    after = np.array(info["position"])
+    starts_on_sand = not lands_on_sand
+    assert np.linalg.norm(after - before) == pytest.approx(0.1 * (env.sand_speed_factor if starts_on_sand else 1.0))
+    assert info["on_sand"] is lands_on_sand
+    target = np.array(env.target)
+    closer = np.linalg.norm(after - target) < np.linalg.norm(before - target)
+    assert reward == (env.sand_reward if lands_on_sand else env.approach_reward if closer else env.life_penalty)
+
+
 def test_alternate_targets_keep_going() -> None:
     env = scripted(start=(6.65, 3.0, 0.0), alternate_targets=True)
     _, _, terminated, _, info = env.step(0)
@@ -231,6 +258,24 @@ def test_connectivity_matches_a_breadth_first_search() -> None:
     for car_map in [wall_across, with_gap, *(random_map(seed) for seed in range(10))]:
         for clearance in (0.25, 0.6):
             assert car_map.connected(clearance) == reachable(car_map, clearance), (car_map.name, clearance)
+
+
+def test_a_sand_cell_is_one_whose_centre_lies_in_a_patch_on_every_side_alike() -> None:
+    concave = ((1.0, 1.0), (4.0, 1.0), (4.0, 4.0), (2.5, 2.0), (1.0, 4.0))  # a notch from the top
+    tilted = ((5.0, 0.7), (7.3, 2.1), (6.1, 4.4), (4.6, 2.9))
+    maps = [CarMap((8.0, 6.0), (), (concave, tilted), (0.5, 5.5, 0.0), (7.5, 5.5), "sand"), *map(random_map, range(10))]
+    for car_map in maps:
+        cells = car_map.raster(walls=False)
+        rows, columns = cells.shape
+        for row in range(rows):
+            for column in range(columns):
+                centre = ((column + 0.5) * GRID, (row + 0.5) * GRID)
+                sides = [cv2.pointPolygonTest(np.array(p, np.float32), centre, False) for p in car_map.sand]
+                if 0 not in sides:  # a centre on an edge may go either way
+                    assert cells[row, column] == any(side > 0 for side in sides), (car_map.name, row, column)
+    square = CarMap((8.0, 6.0), (), (((3.0, 2.0), (5.0, 2.0), (5.0, 4.0), (3.0, 4.0)),), (0.5, 3.0, 0.0), (7.5, 3.0))
+    rows, columns = np.nonzero(square.raster(walls=False))
+    assert (columns.min(), columns.max() + 1, rows.min(), rows.max() + 1) == (60, 100, 40, 80)  # x 3–5, y 2–4 m
 
 
 @pytest.mark.parametrize("family", ["random", "random_u_trap"])

@@ -1,5 +1,7 @@
 """VisualHoming-v0: API conformance, determinism, geometry, the oracle, the wheel interface."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,8 +11,16 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect.envs.actions import FORWARD
+from sb3_selfreflect.envs.homing.arena import ArenaSpec
 from sb3_selfreflect.envs.homing.diff_drive import DiffDriveRobot
-from sb3_selfreflect.envs.homing.oracle import circle_hits_rects, geodesic_field, interior_rects
+from sb3_selfreflect.envs.homing.oracle import (
+    GeodesicField,
+    Motion,
+    circle_hits_rects,
+    geodesic_field,
+    interior_rects,
+    shortest_actions,
+)
 from sb3_selfreflect.envs.homing.reflex import Reflex, clearance, obstacle_bearing
 from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 
@@ -350,6 +360,34 @@ def test_geodesic_distance_goes_around_the_barrier() -> None:
     rects = interior_rects(spec)
     assert circle_hits_rects(np.array([[-0.4, -0.1]]), rects, 0.1, spec.size / 2)[0]
     assert not circle_hits_rects(np.array([[0.75, -0.1]]), rects, 0.1, spec.size / 2)[0]
+
+
+# An empty arena, home at the centre of a geodesic cell: the oracles' costs have closed forms.
+EMPTY = ArenaSpec(size=4.0, blocks=(), start=(1.0, 1.0, 0.0), home=(0.0125, 0.0125, 0.0))
+
+
+def test_geodesic_steps_cost_their_length_in_every_direction() -> None:
+    field = GeodesicField(EMPTY, robot_radius=0.12)
+    i, j = field.cell(EMPTY.home[:2])
+    for di in range(-20, 21):
+        for dj in range(-20, 21):
+            straight, diagonal = abs(abs(di) - abs(dj)), min(abs(di), abs(dj))
+            octile = field.resolution * (straight + math.sqrt(2) * diagonal)  # 8-connected moves
+            assert field.distance[i + di, j + dj] == pytest.approx(octile, abs=1e-12), (di, dj)
+
+
+@pytest.mark.parametrize("bearing", range(8))
+def test_the_fewest_actions_home_are_the_distance_and_the_turns_to_face_it_from_every_side(bearing: int) -> None:
+    # From k steps away along one of 8 bearings, facing any of 8 headings (45° turns): k forward
+    # steps and the fewest turns that face home (a goal radius below one step allows no other way).
+    motion = Motion(forward_step=0.15, turn_angle=math.radians(45))
+    for steps in (1, 3):
+        for heading in range(8):
+            angle = math.radians(45 * bearing)
+            start = (0.0125 + 0.45 * steps / 3 * math.cos(angle), 0.0125 + 0.45 * steps / 3 * math.sin(angle))
+            actions = shortest_actions(EMPTY, (*start, math.radians(45 * heading)), motion, 0.12, goal_radius=0.05)
+            offset = (bearing + 4 - heading) % 8
+            assert actions is not None and len(actions) == steps + min(offset, 8 - offset), (steps, heading)
 
 
 @pytest.mark.parametrize(

@@ -278,13 +278,27 @@ def test_the_sampler_searches_the_defaults_space_and_builds_a_model() -> None:
         trial = study.ask()
         params = sample_selfreflect_ac_params(trial, n_actions=4, n_envs=1, additional_args={})
         assert {"trace_mode", "beta_rule", "actor_learning_rate"}.isdisjoint(params)
-        assert params["gamma"] == pytest.approx(1 - trial.params["one_minus_gamma"]) and 0.8 < params["gamma"] < 1.0
-        assert params["policy_kwargs"]["net_arch"] == NET_ARCHS[trial.params["net_arch"]]
         model = SelfReflectAC("BlendedPolicy", gym.make("GridHoming-v0"), **params)
-        assert model.kappa == params["kappa"] and model.trace_mode == "accumulating"
-        assert model.average_share == trial.params["average_share"] and model.averaged_policy is not None
+        drawn = trial.params
+        # Every value drawn, read back from what the model runs with (after any conversion).
         hidden = [layer.out_features for layer in model.policy.actor_net if isinstance(layer, th.nn.Linear)][:-1]
-        assert hidden == NET_ARCHS[trial.params["net_arch"]]
+        start, end = model.exploration_schedule(1.0), model.exploration_schedule(0.0)
+        early = 0.02  # before the shortest fraction drawn ends the fall: ε on its slope
+        built = {
+            "learning_rate": model.lr_schedule(0.5),
+            "kappa": model.kappa,
+            "one_minus_gamma": 1 - model.critic_trace.gamma,
+            "trace_lambda": model.actor_trace.trace_lambda,
+            "exploration_fraction": early * (end - start) / (model.exploration_schedule(1 - early) - start),
+            "exploration_final_eps": end,
+            "net_arch": next(name for name, arch in NET_ARCHS.items() if arch == hidden),
+            "average_share": model.average_share,
+        }  # fmt: skip
+        assert built.keys() == drawn.keys(), "a drawn value no check reads"
+        for name, value in drawn.items():
+            assert built[name] == (pytest.approx(value) if isinstance(value, float) else value), name
+        assert model.trace_mode == "accumulating" and model.averaged_policy is not None
+        assert trial.user_attrs["gamma"] == pytest.approx(model.gamma)
 
 
 FAULT_FLAGS = [

@@ -56,19 +56,23 @@ class CarMap:
 
     def raster(self, walls: bool, inflate: float = 0.0) -> np.ndarray:
         """
+        Cell ``(row, column)`` covers x ∈ [column, column + 1) · ``GRID``, y ∈ [row, row + 1) · ``GRID``.
+        A sand cell is one whose centre lies inside a sand polygon (even-odd rule), so a patch's
+        cells are where the car is on it, to half a cell, on every side alike. The walls are drawn
+        conservatively, as the cells their outline (corners rounded to the grid) covers, so that no
+        thin wall falls between cell centres and a gap the rounding closes is not driven through.
+
         :param walls: rasterise the walls (else the sand)
         :param inflate: grow walls by this many metres
         :return: boolean grid (rows along y, columns along x), ``GRID`` metres a cell
         """
         columns, rows = (int(np.ceil(s / GRID)) for s in self.size)
+        if not walls:
+            return _sand_cells(self.sand, rows, columns)
         image = np.zeros((rows, columns), np.uint8)
-        if walls:
-            for cx, cy, half_length, half_width, angle in self.wall_boxes():
-                corners = _box_corners(cx, cy, half_length + inflate, half_width + inflate, angle)
-                cv2.fillPoly(image, [np.round(corners / GRID).astype(np.int32)], 1)
-        else:
-            for polygon in self.sand:
-                cv2.fillPoly(image, [np.round(np.array(polygon) / GRID).astype(np.int32)], 1)
+        for cx, cy, half_length, half_width, angle in self.wall_boxes():
+            corners = _box_corners(cx, cy, half_length + inflate, half_width + inflate, angle)
+            cv2.fillPoly(image, [np.round(corners / GRID).astype(np.int32)], 1)
         return image.astype(bool)
 
     def connected(self, clearance: float) -> bool:
@@ -101,6 +105,25 @@ class CarMap:
                 f"for a car {2 * clearance:.2f} m wide"
             )
         return found
+
+
+def _sand_cells(polygons: tuple[tuple[tuple[float, float], ...], ...], rows: int, columns: int) -> np.ndarray:
+    """:return: (rows, columns) whether each cell's centre lies inside one of ``polygons`` (even-odd rule)"""
+    cells = np.zeros((rows, columns), bool)
+    for polygon in polygons:
+        corners = np.asarray(polygon, dtype=np.float64)
+        low = np.clip(np.floor(corners.min(axis=0) / GRID).astype(int), 0, None)
+        high = np.minimum(np.ceil(corners.max(axis=0) / GRID).astype(int), (columns, rows))
+        x = (np.arange(low[0], high[0]) + 0.5)[None, :] * GRID
+        y = (np.arange(low[1], high[1]) + 0.5)[:, None] * GRID
+        inside = np.zeros((len(y), x.shape[1]), bool)
+        for (x1, y1), (x2, y2) in zip(corners, np.roll(corners, -1, axis=0)):
+            if y1 == y2:  # a horizontal edge crosses no horizontal ray
+                continue
+            crosses = (y1 > y) != (y2 > y)
+            inside ^= crosses & (x < x1 + (y - y1) * (x2 - x1) / (y2 - y1))
+        cells[low[1] : high[1], low[0] : high[0]] |= inside
+    return cells
 
 
 def _box_corners(cx: float, cy: float, hl: float, hw: float, angle: float) -> np.ndarray:
