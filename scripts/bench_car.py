@@ -291,7 +291,7 @@ def configuration(algo_file: str, env_id: str, env_overrides: dict[str, Any], hy
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=positive_int, default=10, help="training seeds on random maps (A2C)")
-    parser.add_argument("--u-seeds", type=int, default=10, help="training seeds per U-family learner")
+    parser.add_argument("--u-seeds", type=positive_int, default=10, help="training seeds per U-family learner")
     parser.add_argument(
         "--u-learners",
         nargs="*",
@@ -324,7 +324,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main() -> None:
-    args = parser().parse_args()
+    arguments = parser()
+    args = arguments.parse_args()
+    if args.curve_every < 0:
+        arguments.error(f"argument --curve-every: {args.curve_every} must be 0 (at the end only) or more")
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"command: python {' '.join(sys.argv)}", flush=True)

@@ -34,7 +34,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=positive_int, default=5000)
     parser.add_argument("--seeds", type=positive_int, default=10)
-    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--eval-episodes", type=positive_int, default=5)
     args = parser.parse_args()
     print(f"command: python {' '.join(sys.argv)}")
     print(f"{'variant':36s} {'success':>8s} {'median len':>10s} {'reflected':>9s} {'rewound':>8s}")

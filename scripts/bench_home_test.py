@@ -145,8 +145,8 @@ def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=positive_int, default=5, help="how many world seeds")
     parser.add_argument("--first-seed", type=int, default=0, help="the first world seed")
-    parser.add_argument("--per-ring", type=int, default=400, help="held-out views per ring and heading kind")
-    parser.add_argument("--reach-poses", type=int, default=60, help="poses near home for the 3-action search")
+    parser.add_argument("--per-ring", type=positive_int, default=400, help="held-out views per ring and heading kind")
+    parser.add_argument("--reach-poses", type=positive_int, default=60, help="poses near home for the 3-action search")
     parser.add_argument("--json", type=Path, default=None, help="write the per-seed results here")
     return parser
 

@@ -45,7 +45,7 @@ def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=positive_int, default=5000)
     parser.add_argument("--repeats", type=positive_int, default=5)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: what a small net wants)")
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch threads (1: what a small net wants)")
     add_result_arguments(parser, "Speed: SelfReflectAC against SB3 A2C")
     return parser
 

@@ -23,6 +23,7 @@ from stable_baselines3.common.monitor import Monitor
 
 import sb3_selfreflect.envs  # noqa: F401  (registers VisualHoming-v0)
 from sb3_selfreflect import SelfReflectAC
+from sb3_selfreflect.experiments.sweep import positive_int
 from sb3_selfreflect.vision.visual_goal import VisualGoalWrapper
 
 MODES: tuple[str, ...] = ("greedy, frozen", "final ε, frozen", "final ε, learning")
@@ -73,7 +74,7 @@ def episodes(run: Path, mode: str, n: int, seed: int) -> list[bool]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("variant", type=Path, help="a records folder of bench_protocol.py (holds seed_N/)")
-    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--episodes", type=positive_int, default=5)
     args = parser.parse_args()
     th.set_num_threads(1)
     print(f"command: python {' '.join(sys.argv)}")

@@ -31,6 +31,7 @@ import numpy as np
 import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv, shows_home_poster
 from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
+from sb3_selfreflect.experiments.sweep import positive_int
 from sb3_selfreflect.vision.features import DeepNRBFeatures
 from sb3_selfreflect.vision.simulated import FeatureFit, explore
 
@@ -156,7 +157,7 @@ def picture(world: VisualHomingEnv, start_view: np.ndarray, path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=40, help="random-walk episodes")
+    parser.add_argument("--episodes", type=positive_int, default=40, help="random-walk episodes")
     parser.add_argument(
         "--world", nargs="*", default=[], help="VisualHoming-v0 KEY=VALUE overrides of the protocol's world"
     )

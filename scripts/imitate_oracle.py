@@ -31,6 +31,7 @@ import sb3_selfreflect.envs  # noqa: F401  (registers the ids)
 from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
 from sb3_selfreflect.experiments.imitation import LinearPolicy, rollout
 from sb3_selfreflect.experiments.protocol import add_goal_view_arguments, goal_view_layout, protocol_world
+from sb3_selfreflect.experiments.sweep import positive_int
 from sb3_selfreflect.vision.simulated import FeatureFit, fit_features, fit_home_test
 from sb3_selfreflect.vision.visual_goal import VisualGoal
 
@@ -44,10 +45,10 @@ HOME_TESTS: dict[str, dict[str, Any]] = {
 
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rounds", type=int, default=6, help="DAgger rounds after the oracle's")
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per round")
-    parser.add_argument("--eval-episodes", type=int, default=20, help="frozen greedy episodes per evaluation")
-    parser.add_argument("--max-steps", type=int, default=500)
+    parser.add_argument("--rounds", type=positive_int, default=6, help="DAgger rounds after the oracle's")
+    parser.add_argument("--episodes", type=positive_int, default=20, help="episodes per round")
+    parser.add_argument("--eval-episodes", type=positive_int, default=20, help="frozen greedy episodes per evaluation")
+    parser.add_argument("--max-steps", type=positive_int, default=500)
     parser.add_argument("--codes", action="store_true", help="add the pooled codes (include_codes)")
     parser.add_argument("--bumps", action="store_true", help="add the bump feature (observe_bumps)")
     parser.add_argument("--l2", type=float, default=1e-3)

@@ -270,9 +270,22 @@ def test_counts_on_the_command_line_must_be_whole_and_positive() -> None:
     for text, message in (("0", "0 must be at least 1"), ("-1", "-1 must be at least 1"), ("two", "'two' is not")):
         with pytest.raises(argparse.ArgumentTypeError, match=message):
             positive_int(text)
+
+
+COUNT_FLAGS = [
+    ("bench_protocol.py", "--seeds", "0"), ("bench_general.py", "--workers", "0"), ("bench_car.py", "--u-seeds", "0"),
+    ("bench_car.py", "--curve-every", "-1"), ("bench_grid_reflection.py", "--eval-episodes", "0"),
+    ("bench_home_test.py", "--per-ring", "0"), ("bench_home_test.py", "--reach-poses", "0"),
+    ("bench_overhead.py", "--threads", "0"), ("diagnose_cooldown.py", "--episodes", "0"),
+    ("diagnose_visual_homing.py", "--episodes", "-2"), ("imitate_oracle.py", "--rounds", "0"),
+    ("imitate_oracle.py", "--max-steps", "0"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("script", "flag", "value"), COUNT_FLAGS)
+def test_each_scripts_counts_refuse_what_is_no_count_naming_the_flag(script: str, flag: str, value: str) -> None:
     root = Path(__file__).resolve().parents[1]
-    for script, flag in (("bench_protocol.py", "--seeds"), ("bench_general.py", "--workers")):
-        done = subprocess.run(
-            [sys.executable, str(root / "scripts" / script), flag, "0"], capture_output=True, text=True, timeout=120
-        )
-        assert done.returncode == 2 and f"argument {flag}: 0 must be at least 1" in done.stderr, done.stderr
+    done = subprocess.run(
+        [sys.executable, str(root / "scripts" / script), flag, value], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2 and f"argument {flag}: {value} must be" in done.stderr, done.stderr
