@@ -28,8 +28,9 @@ def build_wheel(source_files: dict[str, Path], folder: Path) -> Path:
         else:
             (source / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(path, source / name)
-    pip = [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(folder / "dist")]
-    subprocess.run([*pip, str(source)], check=True, capture_output=True)
+    # PyPA's front end; offline: the backend is this interpreter's setuptools, not a fresh download.
+    build = [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(folder / "dist")]
+    subprocess.run([*build, str(source)], check=True, capture_output=True)
     return next((folder / "dist").glob("*.whl"))
 
 
