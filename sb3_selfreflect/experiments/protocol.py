@@ -23,6 +23,7 @@ from sb3_selfreflect.common.checkpoints import write_atomically
 from sb3_selfreflect.common.episodes import EpisodeRecord
 from sb3_selfreflect.common.threads import torch_threads
 from sb3_selfreflect.envs.homing.visual_homing import VisualHomingEnv
+from sb3_selfreflect.experiments.evaluation import greedy_episode
 from sb3_selfreflect.experiments.keywords import key_values
 from sb3_selfreflect.experiments.learners import make_algorithm
 from sb3_selfreflect.experiments.report import format_table, stage_summary
@@ -229,12 +230,8 @@ def cooldown(
     """The cool-down: ``episodes`` episodes of the greedy policy, with no learning, shown on ``progress``."""
     records = []
     for episode in range(episodes):
-        observation, info = env.reset()
-        terminated = truncated = False
-        while not (terminated or truncated):
-            action, _ = model.predict(observation, deterministic=True)
-            observation, _, terminated, truncated, info = env.step(int(action))
-        records.append(protocol_record(first_index + episode, info, truncated, learned=False))
+        end = greedy_episode(model, env)
+        records.append(protocol_record(first_index + episode, end.info, end.truncated, learned=False))
         show_episode(progress, records[-1])
     return records
 

@@ -15,6 +15,7 @@ import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_selfreflect.experiments.evaluation import greedy_episode
 from sb3_selfreflect.experiments.learners import make_algorithm
 from sb3_selfreflect.selfreflect_ac import SelfReflectionCallback
 
@@ -101,16 +102,16 @@ def make_learner(
 
 
 def greedy_rate(model: BaseAlgorithm, env: gym.Env, task: Task) -> float:
-    """The share of ``task.eval_episodes`` greedy episodes (seeded 10 000, 10 001, ...) that succeed."""
+    """
+    The share of ``task.eval_episodes`` greedy episodes (seeded 10 000, 10 001, ...) that succeed
+    by the task's own rule: a return, or ending before a length. Not
+    :func:`~sb3_selfreflect.common.episodes.episode_success`: CartPole succeeds by lasting to the
+    cap, which a goal-reaching world counts a failure.
+    """
     reached = 0
     for episode in range(task.eval_episodes):
-        observation, _ = env.reset(seed=10_000 + episode)
-        total, length, done = 0.0, 0, False
-        while not done:
-            action, _ = model.predict(observation, deterministic=True)
-            observation, reward, terminated, truncated, _ = env.step(int(action))
-            total, length, done = total + float(reward), length + 1, terminated or truncated
-        reached += (task.min_return is None or total >= task.min_return) and (
-            task.max_length is None or (terminated and length < task.max_length)
+        end = greedy_episode(model, env, seed=10_000 + episode)
+        reached += (task.min_return is None or end.episode_return >= task.min_return) and (
+            task.max_length is None or (end.terminated and end.length < task.max_length)
         )
     return reached / task.eval_episodes
