@@ -12,7 +12,7 @@ class GreedyEpisode:
     """
     How a greedy episode ended.
 
-    :param info: the last step's ``info`` (the reset's, for an episode of no step)
+    :param info: the last step's ``info``
     :param episode_return: the sum of its rewards
     :param length: its steps
     :param terminated: the world ended it
@@ -26,17 +26,17 @@ class GreedyEpisode:
     truncated: bool
 
 
-def greedy_episode(model: BaseAlgorithm | Any, env: gym.Env, seed: int | None = None) -> GreedyEpisode:
+def greedy_episode(model: BaseAlgorithm, env: gym.Env, seed: int | None = None) -> GreedyEpisode:
     """
     Run one episode of ``model``'s deterministic policy on ``env``, learning nothing. (A car's
     evaluation on held-out maps runs through its training pipeline's vectorised wrappers instead:
     :func:`~sb3_selfreflect.experiments.zoo.evaluate_on_maps`.)
 
-    :param model: anything with SB3's ``predict(observation, deterministic=True)``
+    :param model: the trained model (or anything with its ``predict(observation, deterministic=True)``)
     :param env: a gymnasium env, reset here
     :param seed: the reset's seed (``None``: the env's generator goes on)
     """
-    observation, info = env.reset(seed=seed)
+    observation, _ = env.reset(seed=seed)
     episode_return, length, terminated, truncated = 0.0, 0, False, False
     while not (terminated or truncated):
         action, _ = model.predict(observation, deterministic=True)
