@@ -37,7 +37,15 @@ import numpy as np
 
 from sb3_selfreflect.envs.car.sonar_car import RANDOM_MAP_SEEDS
 from sb3_selfreflect.experiments.keywords import key_values
-from sb3_selfreflect.experiments.sweep import Job, add_sweep_arguments, digest, positive_int, report_failures, run_sweep
+from sb3_selfreflect.experiments.sweep import (
+    Job,
+    add_sweep_arguments,
+    digest,
+    non_negative_int,
+    positive_int,
+    report_failures,
+    run_sweep,
+)
 from sb3_selfreflect.experiments.zoo import (
     CAR_LEARNERS,
     ZOO_CONFIGS,
@@ -315,7 +323,10 @@ def parser() -> argparse.ArgumentParser:
         "--stochastic-eval", action="store_true", help="sampled held-out actions (as enjoy --stochastic)"
     )
     parser.add_argument(
-        "--curve-every", type=int, default=0, help="held-out success every N training steps (0: at the end only)"
+        "--curve-every",
+        type=non_negative_int,
+        default=0,
+        help="held-out success every N training steps (0: at the end only)",
     )
     parser.add_argument("--only", nargs="*", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_car"))
@@ -324,10 +335,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main() -> None:
-    arguments = parser()
-    args = arguments.parse_args()
-    if args.curve_every < 0:
-        arguments.error(f"argument --curve-every: {args.curve_every} must be 0 (at the end only) or more")
+    args = parser().parse_args()
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     print(f"command: python {' '.join(sys.argv)}", flush=True)

@@ -272,12 +272,21 @@ def _ray_on_loopback() -> Iterator[None]:
 
 def positive_int(text: str) -> int:
     """An argparse type for a count (seeds, workers, steps): a whole number >= 1, else a usage error naming it."""
+    return _whole_number(text, minimum=1)
+
+
+def non_negative_int(text: str) -> int:
+    """An argparse type for a count where 0 means none (e.g. ``--curve-every 0``): a whole number >= 0."""
+    return _whole_number(text, minimum=0)
+
+
+def _whole_number(text: str, minimum: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be at least 1")
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"{value} must be at least {minimum}")
     return value
 
 
