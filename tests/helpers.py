@@ -202,6 +202,63 @@ def reference_q_lambda_episode(
     return records
 
 
+def reference_policy_episode(
+    theta: np.ndarray,
+    features: np.ndarray,
+    rewards: np.ndarray,
+    actions: list[int],
+    gamma: float,
+    lam: float,
+    alpha: float,
+    kappa: float,
+    policy_alpha: float,
+    policy_kappa: float,
+    ent_coef: float,
+    critic_init: float,
+) -> list[dict[str, Any]]:
+    """
+    The policy actor (``actor_output="policy"``, linear preferences P(i) = θ(i)·F without bias, the
+    mean head V = c (1/n) Σ_i P(i)) in float64 numpy, written from the update's definition: one
+    episode ending in termination, from zero traces::
+
+        δ = r + γ V(s') − V(s)
+        e_v ← γλ e_v + ∇V(s),                         ∇V(s) = (c/n) 1 ⊗ F
+        e_π ← γλ e_π + ∇[log π(a|s) + c_H sign(δ) H],  at the preferences one-hot(a) − π − c_H sign(δ) π (log π + H)
+        θ ← θ + α_v δ e_v + α_π δ e_π,  α_v = α / max(1, α κ ‖e_v‖ ‖∇V‖),
+                                        α_π = α' / max(1, α' κ' max(1, |δ|) ‖e_π‖₁)  (ObGD)
+
+    :return: one record per step: π, δ, both traces and θ after the update
+    """
+    theta = theta.astype(np.float64).copy()
+    n = theta.shape[0]
+    e_value, e_policy = np.zeros_like(theta), np.zeros_like(theta)
+    records = []
+    for t, (reward, action) in enumerate(zip(rewards, actions)):
+        f = features[t].astype(np.float64)
+        preferences = theta @ f
+        probs = np.exp(preferences - preferences.max())
+        probs /= probs.sum()
+        value = critic_init * preferences.mean()
+        last = t == len(rewards) - 1
+        v_next = 0.0 if last else critic_init * float((theta @ features[t + 1].astype(np.float64)).mean())
+        delta = reward + gamma * v_next - value
+        g_value = np.outer(np.full(n, critic_init / n), f)
+        entropy = -(probs * np.log(probs)).sum()
+        top = -probs - ent_coef * np.sign(delta) * probs * (np.log(probs) + entropy)
+        top[action] += 1.0
+        g_policy = np.outer(top, f)
+        e_value = gamma * lam * e_value + g_value
+        e_policy = gamma * lam * e_policy + g_policy
+        a_value = alpha / max(1.0, alpha * kappa * np.linalg.norm(e_value) * np.linalg.norm(g_value))
+        bound = policy_kappa * max(1.0, abs(delta)) * np.abs(e_policy).sum()
+        a_policy = policy_alpha / max(1.0, policy_alpha * bound)
+        theta = theta + a_value * delta * e_value + a_policy * delta * e_policy
+        records.append(
+            dict(probs=probs, delta=delta, e_value=e_value.copy(), e_policy=e_policy.copy(), theta=theta.copy())
+        )
+    return records
+
+
 class Corridor(gym.Env):
     """
     A corridor of ``length`` cells, a pit at cell 0 (ends the episode), the start at cell 1, the

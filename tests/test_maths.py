@@ -4,7 +4,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from helpers import ScriptedFeatureEnv, reference_beta, reference_episode, reference_q_lambda_episode, sigmoid
+from helpers import (
+    ScriptedFeatureEnv,
+    reference_beta,
+    reference_episode,
+    reference_policy_episode,
+    reference_q_lambda_episode,
+    sigmoid,
+)
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC, paper_hyperparameters
@@ -187,6 +194,130 @@ def test_the_policys_own_gradients_are_autograds_to_the_bit(
         for param, grad in zip(params, want):
             assert th.equal(gradients[param], grad), tuple(param.shape)
         assert th.equal(q, policy.actor_net(policy.feature_normalizer.normalize(obs)).detach())
+
+
+@pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU, th.nn.ELU])
+@pytest.mark.parametrize("layer_norm", [False, True])
+@pytest.mark.parametrize("critic_head", ["mean", "weighted"])
+def test_the_policy_actors_gradients_are_autograds(
+    activation_fn: type[th.nn.Module], layer_norm: bool, critic_head: str
+) -> None:
+    # ELU has no closed form here: the autograd path is checked too.
+    kwargs = dict(activation_fn=activation_fn, layer_norm=layer_norm, actor_output="policy", critic_head=critic_head)
+    model = SelfReflectAC("BlendedPolicy", gym.make("Acrobot-v1"), seed=3, policy_kwargs=kwargs, ent_coef=0.2)
+    model.learn(150)
+    policy = model.policy
+    assert (policy._layers is None) == (activation_fn is th.nn.ELU)
+    obs = th.as_tensor(np.random.default_rng(4).normal(size=(1, 6)), dtype=th.float32)
+    params = policy.critic_parameters() + policy.actor_parameters()
+    assert len(policy.critic_parameters()) == (critic_head == "weighted")
+    features = policy.feature_normalizer.normalize(obs)
+    for action in range(policy.n_actions):
+        for entropy_coef in (0.0, -0.7):
+            q, forward_pass = policy.forward_for_gradients(obs)
+            values = {param: th.full_like(param, np.nan) for param in params}
+            value = policy.value_gradients(q, forward_pass, action, values)
+            actor = {param: th.full_like(param, np.nan) for param in policy.actor_parameters()}
+            policy.policy_gradients(q, forward_pass, action, entropy_coef, actor)
+            # Autograd through the modules: V reads every preference; the policy's objective.
+            preferences = policy.actor_net(features)
+            want_value = policy.critic_net(preferences)[0, 0]
+            log_probs = th.log_softmax(preferences, dim=1)[0]
+            objective = log_probs[action] - entropy_coef * (log_probs.exp() * log_probs).sum()
+            assert value == pytest.approx(want_value.item(), rel=1e-6)
+            for param, grad in zip(params, th.autograd.grad(want_value, params, retain_graph=True)):
+                np.testing.assert_allclose(values[param].numpy(), grad.numpy(), rtol=1e-5, atol=1e-7)
+            want = th.autograd.grad(objective, policy.actor_parameters())
+            # float32: one-hot(a) − π loses digits where π(a) is near 1, in autograd's order as in ours.
+            scale = max(float(grad.abs().max()) for grad in want)
+            for param, grad in zip(policy.actor_parameters(), want):
+                np.testing.assert_allclose(actor[param].numpy(), grad.numpy(), rtol=1e-4, atol=1e-4 * scale)
+
+
+def test_the_policy_actors_episode_matches_numpy() -> None:
+    features, rewards = scripted_episode(seed=6, steps=5)
+    rewards = rewards * 3
+    env = ScriptedFeatureEnv(features, rewards)
+    model = SelfReflectAC(
+        "BlendedPolicy",
+        env,
+        gamma=0.9,
+        trace_lambda=0.8,
+        learning_rate=0.7,
+        actor_learning_rate=2.0,
+        kappa=2.0,
+        policy_kappa=3.0,
+        ent_coef=0.3,
+        scale_rewards=False,
+        seed=2,
+        policy_kwargs=dict(
+            actor_output="policy",
+            net_arch=[],
+            with_bias=False,
+            normalize_features=False,
+            actor_init_std=0.5,
+            critic_init=0.8,
+        ),
+    )
+    theta = model.policy.actor_layer().weight.detach().numpy().copy()
+    steps: list[dict] = []
+
+    class Record(BaseCallback):
+        def _on_step(self) -> bool:
+            m = self.model
+            steps.append(
+                dict(
+                    action=int(self.locals["action"]),
+                    delta=self.locals["td_error"],
+                    e_value=m.actor_trace.trace.numpy().reshape(A, K).copy(),
+                    e_policy=m.policy_trace.trace.numpy().reshape(A, K).copy(),
+                    theta=m.policy.actor_layer().weight.detach().numpy().copy(),
+                )
+            )
+            return True
+
+    model.learn(len(rewards), callback=Record())
+    taken = [step["action"] for step in steps]
+    expected = reference_policy_episode(
+        theta, features, rewards, taken, gamma=0.9, lam=0.8, alpha=0.7, kappa=2.0,
+        policy_alpha=2.0, policy_kappa=3.0, ent_coef=0.3, critic_init=0.8,
+    )  # fmt: skip
+    assert len(set(taken)) > 1, "the seed must draw more than one action"
+    assert any(np.sign(want["delta"]) != np.sign(expected[0]["delta"]) for want in expected), "δ of both signs"
+    for step, (got, want) in enumerate(zip(steps, expected, strict=True)):
+        for key in ("delta", "e_value", "e_policy", "theta"):
+            np.testing.assert_allclose(got[key], want[key], rtol=2e-5, atol=1e-6, err_msg=f"step {step}: {key}")
+    # The episode's learning trace is the sum of both steps: rewind takes θ back to where it began.
+    np.testing.assert_allclose(
+        model.actor_learning_trace.numpy().reshape(A, K), expected[-1]["theta"] - theta, atol=1e-5
+    )
+    model.rewind()
+    np.testing.assert_allclose(model.policy.actor_layer().weight.detach().numpy(), theta, atol=1e-6)
+
+
+def test_the_policy_actor_draws_its_actions_from_the_softmax() -> None:
+    # Step sizes of 0: the policy stays put, and the first action of every episode is a draw from π(s_0).
+    features, rewards = scripted_episode(seed=1, steps=2)
+    kwargs = dict(actor_output="policy", net_arch=[], normalize_features=False, actor_init_std=1.0)
+    model = SelfReflectAC(
+        "BlendedPolicy", ScriptedFeatureEnv(features, rewards), learning_rate=0.0, seed=0, policy_kwargs=kwargs
+    )
+    taken = []
+
+    class Record(BaseCallback):
+        def _on_step(self) -> bool:
+            taken.append(int(self.locals["action"]))
+            return True
+
+    model.learn(6000, callback=Record())
+    first = taken[0::2]  # episodes of two steps
+    with th.no_grad():
+        probs = model.policy.probabilities(model.policy.q_values(th.as_tensor(features[:1]))).numpy()[0]
+    counts = np.bincount(first, minlength=A)
+    assert len(first) == 3000 and model.exploration_rate == 0.0
+    # Five standard deviations of a binomial count.
+    np.testing.assert_array_less(np.abs(counts - 3000 * probs), 5 * np.sqrt(3000 * probs * (1 - probs)))
+    assert probs.max() - probs.min() > 0.1  # not a uniform policy, which any draw would match
 
 
 class ShiftedPolicy(BlendedPolicy):

@@ -200,6 +200,51 @@ def test_save_load_predicts_and_continues_identically(tmp_path) -> None:
     np.testing.assert_array_equal(policy_state(model.averaged_policy), policy_state(loaded.averaged_policy))
 
 
+def test_a_policy_actor_saves_loads_and_continues_identically(tmp_path) -> None:
+    kwargs = dict(seed=4, policy_kwargs=dict(actor_output="policy"), ent_coef=0.05)
+    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), **kwargs)
+    model.learn(1234, callback=SelfReflectionCallback())
+    assert model.n_reflected + model.n_rewound > 0 and model.policy_trace.trace.abs().sum() > 0
+    model.save(tmp_path / "model.zip")
+    loaded = SelfReflectAC.load(tmp_path / "model.zip")
+    assert loaded.policy_actor and loaded.policy.critic_head == "mean" and loaded.ent_coef == 0.05
+    np.testing.assert_array_equal(parameters(model), parameters(loaded))
+    np.testing.assert_array_equal(model.policy_trace.trace.numpy(), loaded.policy_trace.trace.numpy())
+    np.testing.assert_array_equal(model.actor_learning_trace.numpy(), loaded.actor_learning_trace.numpy())
+    np.testing.assert_array_equal(policy_state(model.averaged_policy), policy_state(loaded.averaged_policy))
+
+    def env():
+        e = gym.make("CartPole-v1")
+        e.reset(seed=99)
+        return e
+
+    model.set_env(env())
+    loaded.set_env(env())
+    for each in (model, loaded):
+        with pytest.warns(UserWarning, match="middle of an episode"):
+            each.learn(700, reset_num_timesteps=False, callback=SelfReflectionCallback())
+    assert [e.length for e in loaded.episode_history] == [e.length for e in model.episode_history]
+    np.testing.assert_array_equal(parameters(model), parameters(loaded))
+
+
+def test_a_policy_actor_acts_by_its_mode_or_a_draw_and_refuses_replay() -> None:
+    model = SelfReflectAC("BlendedPolicy", grid(), seed=0, policy_kwargs=dict(actor_output="policy"))
+    with th.no_grad():
+        model.averaged_policy.actor_layer().bias.copy_(th.tensor([0.0, 1.0, 0.5]))
+    obs = np.eye(100, dtype=np.float32)[:1].repeat(4000, axis=0)
+    greedy = model.predict(obs, deterministic=True)[0]
+    assert (greedy == 1).all() and model.exploration_rate == 0.0
+    drawn = np.bincount(model.predict(obs, deterministic=False)[0], minlength=3) / len(obs)
+    with th.no_grad():
+        probs = model.averaged_policy.probabilities(model.averaged_policy.q_values(th.as_tensor(obs[:1])))[0].numpy()
+    np.testing.assert_allclose(drawn, probs, atol=0.03)
+    model.learn(300, callback=SelfReflectionCallback())
+    model.record_chain = True
+    model._decision_pending = True
+    with pytest.raises(ValueError, match="by replay with a policy actor"):
+        model.reflect(replay_sweeps=1)
+
+
 def test_predict_acts_with_the_polynomial_decay_average_of_the_learning_policy() -> None:
     share = 0.25
     model = SelfReflectAC("BlendedPolicy", grid(slip_prob=0.2), seed=1, average_share=share)
@@ -241,8 +286,9 @@ def test_predict_acts_with_the_polynomial_decay_average_of_the_learning_policy()
 
 
 def test_the_learning_switches_are_saved_attributes_not_hyperparameters(tmp_path) -> None:
-    # As SB3's DQN: no more than 26 constructor parameters; the switches between learn() calls are state.
-    assert len(inspect.signature(SelfReflectAC.__init__).parameters) - 1 <= 26
+    # SB3's DQN has 26 constructor parameters; the policy actor's bound and entropy weight make 28, and
+    # no more: the switches between learn() calls are state.
+    assert len(inspect.signature(SelfReflectAC.__init__).parameters) - 1 <= 28
     with pytest.raises(TypeError, match="learning_enabled"):
         SelfReflectAC("BlendedPolicy", grid(), learning_enabled=False)
     model = SelfReflectAC("BlendedPolicy", grid(), seed=0)
@@ -377,6 +423,11 @@ def test_bad_spaces_and_settings_are_named() -> None:
         (dict(actor_learning_rate="exp_0.1"), "actor_learning_rate='exp_0.1'"),
         (dict(policy_kwargs=dict(critic_activation="tanh")), "critic_activation='tanh'"),
         (dict(policy_kwargs=dict(net_arch=[0])), "net_arch"),
+        (dict(policy_kwargs=dict(actor_output="q")), "actor_output='q' is unknown"),
+        (dict(policy_kwargs=dict(actor_output="policy", critic_head="unit")), "critic_head='unit' does not go"),
+        (dict(policy_kwargs=dict(critic_head="mean")), "critic_head='mean' does not go with actor_output='values'"),
+        (dict(policy_kappa=-1.0), "policy_kappa=-1.0"),
+        (dict(ent_coef=-0.01), "ent_coef=-0.01"),
     ):
         with pytest.raises(ValueError, match=message):
             SelfReflectAC("BlendedPolicy", grid(), **kwargs)

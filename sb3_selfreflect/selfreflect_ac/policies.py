@@ -16,8 +16,10 @@ CriticActivation = Literal["sigmoid", "linear"]
 CRITIC_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
 ActorActivation = Literal["sigmoid", "linear"]
 ACTOR_ACTIVATIONS: tuple[str, ...] = ("sigmoid", "linear")
-CriticHead = Literal["weighted", "unit"]
-CRITIC_HEADS: tuple[str, ...] = ("weighted", "unit")
+CriticHead = Literal["weighted", "unit", "mean"]
+CRITIC_HEADS: tuple[str, ...] = ("weighted", "unit", "mean")
+ActorOutput = Literal["values", "policy"]
+ACTOR_OUTPUTS: tuple[str, ...] = ("values", "policy")
 
 Activation = Callable[[th.Tensor], th.Tensor]
 # The hidden activations whose gradient the policy writes out itself: the forward function, and the
@@ -104,6 +106,15 @@ class BlendedPolicy(BasePolicy):
     The action is the winner of the actor layer, argmax_i Q(i). Hidden layers (``net_arch``) sit
     between F and the actor layer; they belong to the actor's parameters θ.
 
+    With ``actor_output="policy"`` the actor layer's units are the preferences of a softmax policy,
+    π(i|s) = exp Q(i) / Σ_j exp Q(j), which the algorithm samples from and trains by the policy
+    gradient, and the critic unit reads their mean, V = c · (1/n) Σ_i Q(i) with c = ``critic_init``
+    fixed (``critic_head="mean"``, the default there). A softmax ignores a shift of every
+    preference by the same amount, which is what moves their mean: at the actor layer the
+    gradient of V (c/n in every unit) and that of log π(a|s) (one-hot(a) − π, summing to 0) are
+    orthogonal, so the value and the policy share the network, the value in the preferences'
+    common part and the policy in their differences.
+
     The defaults make the actor layer linear action values behind two hidden layers of 64, and the
     critic unit read the winner's unit alone with a fixed weight, V = Q(a) (``critic_head="unit"``):
     with SelfReflectAC's defaults that is Watkins's Q(λ) in one blended network. The paper's network
@@ -128,7 +139,13 @@ class BlendedPolicy(BasePolicy):
         ``"unit"``: winner takes all in the critic too, it reads the unit of the action taken (the
         greedy one, the winner, when no action is given) with one weight fixed at ``critic_init``,
         V = w Q(a): the actor layer holds the action values and the critic learns nothing (a
-        learned w multiplies every value: learned, it collapsed to 0 or diverged, ``docs/ALGORITHM.md``)
+        learned w multiplies every value: learned, it collapsed to 0 or diverged, ``docs/ALGORITHM.md``);
+        ``"mean"``: the mean of the units with a fixed weight, V = ``critic_init`` · (1/n) Σ_i Q(i)
+        (the policy actor's). Default: ``"unit"`` for action values, ``"mean"`` for a policy
+    :param actor_output: what the actor layer's units are: ``"values"``, action values (the
+        winner acts; the gradient of V reaches the winning unit only, as the paper says), or
+        ``"policy"``, the preferences of a softmax policy (the critic's gradient then reaches every
+        unit it reads; ``"unit"`` is refused: it would read the action's preference as its value)
     :param normalize_features: standardise the features F by their running mean and variance
         (updated by the algorithm through :meth:`q_values`) before the actor layer (the paper: no)
     :param actor_init_std: standard deviation of the normal initial actor weights
@@ -157,7 +174,8 @@ class BlendedPolicy(BasePolicy):
         with_bias: bool = True,
         actor_activation: ActorActivation = "linear",
         critic_activation: CriticActivation = "linear",
-        critic_head: CriticHead = "unit",
+        critic_head: CriticHead | None = None,
+        actor_output: ActorOutput = "values",
         normalize_features: bool = True,
         actor_init_std: float = 0.01,
         critic_init: float = 1.0,
@@ -175,8 +193,17 @@ class BlendedPolicy(BasePolicy):
             )
         if actor_activation not in ACTOR_ACTIVATIONS:
             raise ValueError(f"actor_activation={actor_activation!r} is unknown; expected one of {ACTOR_ACTIVATIONS}")
+        if actor_output not in ACTOR_OUTPUTS:
+            raise ValueError(f"actor_output={actor_output!r} is unknown; expected one of {ACTOR_OUTPUTS}")
+        if critic_head is None:
+            critic_head = "mean" if actor_output == "policy" else "unit"
         if critic_head not in CRITIC_HEADS:
             raise ValueError(f"critic_head={critic_head!r} is unknown; expected one of {CRITIC_HEADS}")
+        if critic_head == ("unit" if actor_output == "policy" else "mean"):
+            raise ValueError(
+                f"critic_head={critic_head!r} does not go with actor_output={actor_output!r}: the unit head reads "
+                "an action value, the mean head the mean of a policy's preferences"
+            )
         if net_arch is not None and any(not isinstance(size, int) or size <= 0 for size in net_arch):
             raise ValueError(f"net_arch={net_arch!r}: hidden layer sizes must be positive integers")
         if not actor_init_std >= 0:
@@ -202,6 +229,7 @@ class BlendedPolicy(BasePolicy):
         self.actor_activation = actor_activation
         self.critic_activation = critic_activation
         self.critic_head = critic_head
+        self.actor_output = actor_output
         self.normalize_features = normalize_features
         self.actor_init_std = actor_init_std
         self.critic_init = critic_init
@@ -222,7 +250,7 @@ class BlendedPolicy(BasePolicy):
         self.actor_net = nn.Sequential(*layers, *squash)
         critic_inputs = 1 if critic_head == "unit" else self.n_actions
         self.critic_net = nn.Linear(critic_inputs, 1, bias=False)
-        if critic_head == "unit":
+        if critic_head != "weighted":
             self.critic_net.weight.requires_grad_(False)
         self._init_weights()
         own = type(self).q_values is BlendedPolicy.q_values and type(self).value_from_q is BlendedPolicy.value_from_q
@@ -234,7 +262,8 @@ class BlendedPolicy(BasePolicy):
         for layer in actor_layers[:-1]:
             nn.init.orthogonal_(layer.weight, gain=1.0)
         nn.init.normal_(actor_layers[-1].weight, std=self.actor_init_std)
-        nn.init.constant_(self.critic_net.weight, self.critic_init)
+        share = self.n_actions if self.critic_head == "mean" else 1
+        nn.init.constant_(self.critic_net.weight, self.critic_init / share)
         for layer in [*actor_layers, self.critic_net]:
             if layer.bias is not None:
                 nn.init.zeros_(layer.bias)
@@ -249,6 +278,7 @@ class BlendedPolicy(BasePolicy):
             actor_activation=self.actor_activation,
             critic_activation=self.critic_activation,
             critic_head=self.critic_head,
+            actor_output=self.actor_output,
             normalize_features=self.normalize_features,
             actor_init_std=self.actor_init_std,
             critic_init=self.critic_init,
@@ -310,9 +340,10 @@ class BlendedPolicy(BasePolicy):
     ) -> float:
         """
         V(s) with the critic reading ``action``, and ∇V(s) with respect to every learned parameter,
-        written into ``gradients``. The gradient reaches the actor through the unit of the action taken
-        only (the paper: "learning can occur on the winning action only"; the unit head reads that
-        unit alone already).
+        written into ``gradients``. With action values the gradient reaches the actor through the unit
+        of the action taken only (the paper: "learning can occur on the winning action only"; the unit
+        head reads that unit alone already); with a policy (``actor_output="policy"``), through every
+        unit the critic reads, V being a function of the state alone.
 
         :param q_values: the Q-values of :meth:`forward_for_gradients`
         :param forward_pass: its intermediate values
@@ -321,16 +352,19 @@ class BlendedPolicy(BasePolicy):
         :return: V(s)
         """
         layers = self._layers
+        every_unit = self.actor_output == "policy"
         if layers is None:
             taken = th.tensor([action], device=q_values.device)
-            if self.critic_head == "weighted":
+            if self.critic_head == "weighted" and not every_unit:
                 mask = nn.functional.one_hot(taken, self.n_actions).to(q_values)
                 q_values = q_values.detach() + mask * (q_values - q_values.detach())
             value = self.value_from_q(q_values, taken)[0]
-            for param, grad in zip(gradients, th.autograd.grad(value, list(gradients))):
+            # A policy's gradient is taken from the same graph afterwards (policy_gradients).
+            grads = th.autograd.grad(value, list(gradients), retain_graph=every_unit)
+            for param, grad in zip(gradients, grads):
                 gradients[param].copy_(grad)
             return float(value.item())
-        weighted = self.critic_head == "weighted"
+        weighted = self.critic_head != "unit"
         weight = self.critic_net.weight
         with th.no_grad():
             # value_from_q's operations, the unit head's gather as a slice.
@@ -342,13 +376,59 @@ class BlendedPolicy(BasePolicy):
                 grad_z = th.ops.aten.sigmoid_backward(grad_z, value)
             if weight.requires_grad:
                 th.mm(grad_z.t(), readout, out=gradients[weight])
-            grad = th.zeros_like(q_values)
-            grad[0, action] = grad_z.mm(weight)[0, action if weighted else 0]
-            for index in range(len(layers) - 1, -1, -1):
-                grad = _layer_backward(
-                    layers[index], grad, forward_pass[index], forward_pass[index + 1], gradients, index > 0
-                )
+            if every_unit:
+                grad = grad_z.mm(weight)
+            else:
+                grad = th.zeros_like(q_values)
+                grad[0, action] = grad_z.mm(weight)[0, action if weighted else 0]
+            self._backward(layers, grad, forward_pass, gradients)
         return float(value.item())
+
+    def policy_gradients(
+        self,
+        q_values: th.Tensor,
+        forward_pass: ForwardPass,
+        action: int,
+        entropy_coef: float,
+        gradients: Mapping[th.Tensor, th.Tensor],
+    ) -> None:
+        """
+        ∇ [log π(a|s) + ``entropy_coef`` · H(π(s))] with respect to the actor's parameters, written
+        into ``gradients`` (``actor_output="policy"``). At the actor layer it is
+        one-hot(a) − π − c π ⊙ (log π + H), the rest by the same backward as :meth:`value_gradients`.
+
+        :param q_values: the preferences of :meth:`forward_for_gradients`, before any update
+        :param forward_pass: its intermediate values
+        :param action: the action taken
+        :param entropy_coef: c, the weight of the policy's entropy H = −Σ_i π(i) log π(i)
+        :param gradients: for each actor parameter, the tensor of its shape that receives the gradient
+        """
+        if self._layers is None:
+            log_probs = th.log_softmax(q_values, dim=1)[0]
+            entropy = -(log_probs.exp() * log_probs).sum()
+            objective = log_probs[action] + entropy_coef * entropy
+            for param, grad in zip(gradients, th.autograd.grad(objective, list(gradients))):
+                gradients[param].copy_(grad)
+            return
+        with th.no_grad():
+            log_probs = th.log_softmax(q_values, dim=1)
+            probs = log_probs.exp()
+            grad = -probs
+            grad[0, action] += 1.0
+            if entropy_coef:
+                entropy = -(probs * log_probs).sum()
+                grad -= entropy_coef * probs * (log_probs + entropy)
+            self._backward(self._layers, grad, forward_pass, gradients)
+
+    @staticmethod
+    def _backward(
+        layers: list[_Layer], grad: th.Tensor, forward_pass: ForwardPass, gradients: Mapping[th.Tensor, th.Tensor]
+    ) -> None:
+        """Back from the actor layer's output gradient ``grad`` through every layer, into ``gradients``."""
+        for index in range(len(layers) - 1, -1, -1):
+            grad = _layer_backward(
+                layers[index], grad, forward_pass[index], forward_pass[index + 1], gradients, index > 0
+            )
 
     def _features(self, obs: PyTorchObs, observe: bool) -> th.Tensor:
         features = self.extract_features(obs, self.features_extractor)
@@ -392,6 +472,17 @@ class BlendedPolicy(BasePolicy):
         """
         return self.value_from_q(self.q_values(obs))
 
+    def probabilities(self, q_values: th.Tensor) -> th.Tensor:
+        """
+        :param q_values: actor layer outputs of a policy (``actor_output="policy"``), shape (batch, n_actions)
+        :return: π(·|s), the softmax of the preferences, shape (batch, n_actions)
+        """
+        return th.softmax(q_values.detach(), dim=1)
+
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
-        # Winner takes all; exploration is the algorithm's (ε-greedy), as in SB3's DQN.
-        return self.winners(self.q_values(observation))
+        # Action values: winner takes all, exploration is the algorithm's (ε-greedy), as in SB3's DQN.
+        # A policy: its mode, or a draw from it.
+        q_values = self.q_values(observation)
+        if self.actor_output == "policy" and not deterministic:
+            return th.multinomial(self.probabilities(q_values), 1).squeeze(1)
+        return self.winners(q_values)

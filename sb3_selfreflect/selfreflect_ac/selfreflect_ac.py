@@ -100,7 +100,11 @@ class SelfReflectAC(BaseAlgorithm):
         there it is the actor's step alone): a number, a schedule, or ``"lin_<x>"``; under the
         overshoot bound (``kappa``) it is an upper bound of the step
     :param actor_learning_rate: actor step size α_θ (default: ``learning_rate``; the paper's
-        configuration takes ~100× the critic's, ``docs/ALGORITHM.md``)
+        configuration takes ~100× the critic's, ``docs/ALGORITHM.md``). When the actor layer is a
+        policy (``policy_kwargs=dict(actor_output="policy")``), the policy's step size α_π instead:
+        θ ← θ + α_π δ e_π with the policy's own accumulating trace
+        e_π ← γλ e_π + ∇[log π(a_t|s_t) + c sign(δ_t) H(π(s_t))] (streaming AC(λ)'s, Elsayed et al.
+        2024), beside the value's step on the same θ by ``learning_rate``
     :param gamma: discount factor γ
     :param trace_lambda: λ of both accumulating traces
     :param trace_mode: ``"conjugate"`` (λ_t from a conjugate-gradient β_t, eq. 7, 11, 12) or
@@ -117,7 +121,14 @@ class SelfReflectAC(BaseAlgorithm):
         that the first-order change of V(s) by one group's update is at most |δ|/κ for every state
         whose gradient is no larger than that of s_t (Cauchy–Schwarz), whatever the scale of the
         features; ``None``: the plain step α
-    :param exploration_fraction: fraction of training over which ε decays
+    :param policy_kappa: overshoot bound κ_π of the policy's step, streaming deep RL's ObGD:
+        α_π / max(1, α_π κ_π max(1, |δ|) ‖e_π‖₁), so that the step is never longer than 1/κ_π (in the
+        2-norm, ≤ the 1-norm), however small the gradient that brought the trace there
+        (``None``: the plain step)
+    :param ent_coef: c, the weight of the policy's entropy in its update, signed by the TD error
+        (the entropy is raised when the action did better than expected, as its log-probability is)
+    :param exploration_fraction: fraction of training over which ε decays (action values only: a
+        policy explores by its own draws)
     :param exploration_episodes: decay ε over this many episodes instead (a run stopped after N
         episodes, e.g. by ``StopTrainingOnMaxEpisodes``, reaches the final ε within them)
     :param exploration_initial_eps: initial ε of the ε-greedy exploration
@@ -171,6 +182,8 @@ class SelfReflectAC(BaseAlgorithm):
         cut_traces_on_exploration: bool = True,
         scale_rewards: bool = True,
         kappa: float | None = 2.0,
+        policy_kappa: float | None = 3.0,
+        ent_coef: float = 0.01,
         exploration_fraction: float = 0.5,
         exploration_episodes: int | None = None,
         exploration_initial_eps: float = 1.0,
@@ -215,6 +228,8 @@ class SelfReflectAC(BaseAlgorithm):
         self.cut_traces_on_exploration = cut_traces_on_exploration
         self.scale_rewards = scale_rewards
         self.kappa = kappa
+        self.policy_kappa = policy_kappa
+        self.ent_coef = ent_coef
         self.exploration_fraction = exploration_fraction
         self.exploration_episodes = exploration_episodes
         self.exploration_initial_eps = exploration_initial_eps
@@ -262,8 +277,11 @@ class SelfReflectAC(BaseAlgorithm):
             isinstance(self.average_share, bool) or not 0.0 < self.average_share <= 1.0
         ):
             raise ValueError(f"average_share={self.average_share!r} must lie in (0, 1] (or None: no averaging)")
-        if self.kappa is not None and not self.kappa > 0:
-            raise ValueError(f"kappa={self.kappa!r} must be > 0 (or None: no overshoot bound)")
+        for name, bound in (("kappa", self.kappa), ("policy_kappa", self.policy_kappa)):
+            if bound is not None and not bound > 0:
+                raise ValueError(f"{name}={bound!r} must be > 0 (or None: no overshoot bound)")
+        if not self.ent_coef >= 0:
+            raise ValueError(f"ent_coef={self.ent_coef!r} must be >= 0")
         if self.exploration_episodes is not None and not (
             isinstance(self.exploration_episodes, int) and self.exploration_episodes >= 1
         ):
@@ -308,6 +326,18 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
+        # The policy's own trace and gradient over θ, when the actor layer is a policy.
+        self.policy_trace = (
+            EligibilityTrace(n_actor, self.gamma, self.trace_lambda, device=self.device) if self.policy_actor else None
+        )
+        self._policy_gradient = th.zeros_like(self._actor_flat)
+        self._policy_gradient_views: dict[th.Tensor, th.Tensor] = dict(
+            zip(self._actor_params, _views(self._policy_gradient, self._actor_params))
+        )
+        self._policy_step = th.zeros_like(self._actor_flat)
+        self._pending_policy: tuple[th.Tensor, ForwardPass, int] | None = None
+        if self.policy_actor:
+            self.exploration_rate = 0.0  # a policy explores by its draws: predict adds no ε
         self.averaged_policy = copy.deepcopy(self.policy) if self.average_share is not None else None
         # The tensors the average moves, and the learning ones it moves towards (detached views of both).
         self._averaging: tuple[list[th.Tensor], list[th.Tensor]] = ([], [])
@@ -366,6 +396,7 @@ class SelfReflectAC(BaseAlgorithm):
         derived = [
             *("_critic_params", "_actor_params", "_critic_flat", "_actor_flat", "_averaging", "_obs_cache"),
             *("_critic_gradient", "_actor_gradient", "_gradient_views", "_step_buffers"),
+            *("_policy_gradient", "_policy_gradient_views", "_policy_step", "_pending_policy"),
         ]
         return [*super()._excluded_save_params(), *derived, "_chain"]
 
@@ -375,6 +406,8 @@ class SelfReflectAC(BaseAlgorithm):
             for trace in ("critic_trace", "actor_trace")
             for tensor in ("trace", "prev_gradient", "prev_direction")
         ]
+        if self.policy_trace is not None:
+            trace_tensors.append("policy_trace.trace")
         policies = ["policy"] if self.averaged_policy is None else ["policy", "averaged_policy"]
         return policies, [*trace_tensors, "critic_learning_trace", "actor_learning_trace"]
 
@@ -536,8 +569,15 @@ class SelfReflectAC(BaseAlgorithm):
         with th.no_grad():
             return float(self.policy.predict_values(obs_tensor).item())
 
+    @property
+    def policy_actor(self) -> bool:
+        """Whether the actor layer is a softmax policy (``actor_output="policy"``) rather than action values."""
+        return self.policy.actor_output == "policy"
+
     def _exploration_now(self) -> float:
-        """ε of this step: by episodes (``exploration_episodes``) or by the step schedule."""
+        """ε of this step: by episodes (``exploration_episodes``) or by the step schedule; 0 for a policy."""
+        if self.policy_actor:
+            return 0.0
         if self.exploration_episodes is None:
             return float(self.exploration_schedule(self._current_progress_remaining))
         done = min(1.0, self._episode_num / self.exploration_episodes)
@@ -545,11 +585,19 @@ class SelfReflectAC(BaseAlgorithm):
 
     def _act_with_gradients(self, obs_tensor: th.Tensor, explore: bool) -> tuple[int, float, th.Tensor, th.Tensor]:
         """
-        Choose the action (ε-greedy if ``explore``, which also adds s to the feature statistics) and take
-        ∇V(s) for both parameter groups (:meth:`_value_and_gradients`).
+        Choose the action (ε-greedy if ``explore``, which also adds s to the feature statistics; a draw
+        from a policy) and take ∇V(s) for both parameter groups (:meth:`_value_and_gradients`). A
+        policy's own gradient waits for the TD error's sign (:meth:`_update`).
         """
         q_values, forward_pass = self.policy.forward_for_gradients(obs_tensor, observe=explore)
-        if explore and self._rng.random() < self.exploration_rate:
+        if self.policy_actor:
+            if explore:
+                probs = self.policy.probabilities(q_values)[0].double().numpy()
+                action = int(self._rng.choice(len(probs), p=probs / probs.sum()))
+            else:
+                action = int(self.policy.winners(q_values).item())
+            self._pending_policy = (q_values, forward_pass, action)
+        elif explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
             if self.cut_traces_on_exploration and action != int(self.policy.winners(q_values).item()):
                 self.critic_trace.reset()
@@ -570,9 +618,15 @@ class SelfReflectAC(BaseAlgorithm):
 
     def _update(self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float, apply: bool) -> None:
         """
-        Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ, added to the learning traces and, if
-        ``apply``, to the parameters at once.
+        Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ (and a policy's Δθ = α_π δ e_π), added to the
+        learning traces and, if ``apply``, to the parameters at once.
         """
+        if self._pending_policy is not None:
+            # Before any step: the gradient is the one of the forward pass that chose the action.
+            q_values, forward_pass, action = self._pending_policy
+            entropy_coef = self.ent_coef * float(np.sign(td_error))
+            self.policy.policy_gradients(q_values, forward_pass, action, entropy_coef, self._policy_gradient_views)
+            self._pending_policy = None
         critic_alpha, actor_alpha = self._step_sizes()
         critic_step, actor_step = self._step_buffers
         self._update_group(
@@ -583,6 +637,8 @@ class SelfReflectAC(BaseAlgorithm):
             self.actor_trace, actor_gradient, actor_alpha,
             self._actor_flat, self.actor_learning_trace, actor_step, td_error, apply,
         )  # fmt: skip
+        if self.policy_trace is not None:
+            self._update_policy(td_error, apply)
         self._n_updates += 1
         self.logger.record_mean("train/td_error", td_error)
         self.logger.record_mean("train/td_error_abs", abs(td_error))
@@ -594,10 +650,24 @@ class SelfReflectAC(BaseAlgorithm):
                 self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
                 self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
 
+    def _update_policy(self, td_error: float, apply: bool) -> None:
+        """The policy's trace and step Δθ = α_π δ e_π, bounded (``policy_kappa``), into its learning trace."""
+        assert self.policy_trace is not None
+        gradient = self._policy_gradient
+        e = self.policy_trace.step(gradient, td_error)
+        alpha = self.actor_lr_schedule(self._current_progress_remaining)
+        if self.policy_kappa is not None:
+            alpha /= max(1.0, alpha * self.policy_kappa * max(1.0, abs(td_error)) * float(e.abs().sum()))
+        th.mul(e, alpha * td_error, out=self._policy_step)
+        if apply:
+            self._actor_flat += self._policy_step
+        self.actor_learning_trace += self._policy_step
+
     def _step_sizes(self) -> tuple[float, float]:
-        """:return: α of the critic and of the actor at this point of training"""
+        """:return: α of the value's steps on the critic's and on the actor's parameters at this point of training"""
         progress = self._current_progress_remaining
-        return self.lr_schedule(progress), self.actor_lr_schedule(progress)
+        critic = self.lr_schedule(progress)
+        return critic, critic if self.policy_actor else self.actor_lr_schedule(progress)
 
     def _update_group(
         self,
@@ -647,6 +717,8 @@ class SelfReflectAC(BaseAlgorithm):
         """Traces and learning traces start from zero with each episode."""
         self.critic_trace.reset()
         self.actor_trace.reset()
+        if self.policy_trace is not None:
+            self.policy_trace.reset()
         self.critic_learning_trace.zero_()
         self.actor_learning_trace.zero_()
         self._chain = []
@@ -748,6 +820,11 @@ class SelfReflectAC(BaseAlgorithm):
             )
         if decision == "rewind" and not self.episode_history[-1].learned:
             raise RuntimeError("cannot rewind a cool-down episode: its updates were never applied")
+        if replay_sweeps and self.policy_actor:
+            raise ValueError(
+                f"cannot {decision} by replay with a policy actor: the replay learns action values "
+                "(reflect with replay_sweeps=0, rewind with keep_bumps=False)"
+            )
         if replay_sweeps and not self.record_chain:
             raise RuntimeError(
                 f"cannot {decision} by replay: the episode's transitions were not kept "
