@@ -117,6 +117,18 @@ def test_logs_the_training_quantities(tmp_path) -> None:
     )
 
 
+def test_a_policy_actor_logs_its_entropy(tmp_path) -> None:
+    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), seed=0, policy_kwargs=dict(actor_output="policy"))
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(600, log_interval=1)
+    with open(tmp_path / "progress.csv") as file:
+        entropies = [float(row["train/entropy"]) for row in csv.DictReader(file)]
+    # A mean over each logged window of H(π(s_t)) = −Σ π log π, in (0, ln 2] for two actions;
+    # the small initial weights start it near ln 2.
+    assert len(entropies) == len(model.episode_history) and all(0.0 < h <= np.log(2) for h in entropies)
+    assert entropies[0] > 0.99 * np.log(2)
+
+
 def test_tensorboard_log_and_run_name(tmp_path) -> None:
     model = SelfReflectAC("BlendedPolicy", grid(), seed=0, tensorboard_log=str(tmp_path))
     model.learn(400, tb_log_name="homing", log_interval=1)

@@ -627,6 +627,7 @@ class SelfReflectAC(BaseAlgorithm):
             entropy_coef = self.ent_coef * float(np.sign(td_error))
             self.policy.policy_gradients(q_values, forward_pass, action, entropy_coef, self._policy_gradient_views)
             self._pending_policy = None
+            self.logger.record_mean("train/entropy", float(th.special.entr(self.policy.probabilities(q_values)).sum()))
         critic_alpha, actor_alpha = self._step_sizes()
         critic_step, actor_step = self._step_buffers
         self._update_group(
