@@ -1,5 +1,5 @@
 """
-Learning steps/s of SelfReflectAC (its defaults, and the paper's configuration) against stock SB3
+Learning steps/s of SelfReflectAC (its defaults, the paper's configuration, the policy actor) against stock SB3
 A2C (default n_steps=5) on the same world.
 
 All learn for the same number of environment steps in one process, alternating, several times;
@@ -25,7 +25,11 @@ from sb3_selfreflect.experiments.sweep import positive_int
 ENV_ID = "GridHoming-v0"
 # The grid world with returns in (0, 1), so that the paper's sigmoid critic learns too (docs/ALGORITHM.md).
 ENV_KWARGS = dict(step_reward=0.07)
-SELFREFLECT = {"SelfReflectAC": {}, "SelfReflectAC (paper)": paper_hyperparameters()}
+SELFREFLECT = {
+    "SelfReflectAC": {},
+    "SelfReflectAC (paper)": paper_hyperparameters(),
+    "SelfReflectAC (policy actor)": {"policy_kwargs": {"actor_output": "policy"}},
+}
 
 
 def steps_per_second(algo: str, steps: int, seed: int) -> float:
@@ -58,11 +62,11 @@ def main() -> None:
     for repeat in range(args.repeats):
         for algo in rates:
             rates[algo].append(steps_per_second(algo, args.steps, seed=repeat))
-            print(f"repeat {repeat}  {algo:22s} {rates[algo][-1]:8.0f} steps/s")
+            print(f"repeat {repeat}  {algo:28s} {rates[algo][-1]:8.0f} steps/s")
     medians = {algo: statistics.median(values) for algo, values in rates.items()}
     print(f"\n{ENV_ID}, {args.steps} learning steps, {args.repeats} repeats, torch threads {args.threads}")
     for algo, median in medians.items():
-        print(f"  {algo:22s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
+        print(f"  {algo:28s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
     table = [
         "| learner | steps/s (median, min–max) | ratio to A2C (median, min–max) |",
         "|---|---|---|",
