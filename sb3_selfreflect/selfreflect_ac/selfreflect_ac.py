@@ -124,7 +124,8 @@ class SelfReflectAC(BaseAlgorithm):
     :param policy_kappa: overshoot bound κ_π of the policy's step, streaming deep RL's ObGD:
         α_π / max(1, α_π κ_π max(1, |δ|) ‖e_π‖₁), so that the step is never longer than 1/κ_π (in the
         2-norm, ≤ the 1-norm), however small the gradient that brought the trace there
-        (``None``: the plain step)
+        (``None``: the plain step); streaming AC(λ) takes 3, the one-hot worlds and Acrobot learn
+        with 0.3 (steps up to 3.3, ``docs/history/BENCHMARKS.md``, "Issue 38")
     :param ent_coef: c, the weight of the policy's entropy in its update, signed by the TD error
         (the entropy is raised when the action did better than expected, as its log-probability is)
     :param exploration_fraction: fraction of training over which ε decays (action values only: a
@@ -182,7 +183,7 @@ class SelfReflectAC(BaseAlgorithm):
         cut_traces_on_exploration: bool = True,
         scale_rewards: bool = True,
         kappa: float | None = 2.0,
-        policy_kappa: float | None = 3.0,
+        policy_kappa: float | None = 0.3,
         ent_coef: float = 0.01,
         exploration_fraction: float = 0.5,
         exploration_episodes: int | None = None,
