@@ -204,7 +204,10 @@ def test_the_policy_actors_gradients_are_autograds(
 ) -> None:
     # ELU has no closed form here: the autograd path is checked too.
     kwargs = dict(activation_fn=activation_fn, layer_norm=layer_norm, actor_output="policy", critic_head=critic_head)
-    model = SelfReflectAC("BlendedPolicy", gym.make("Acrobot-v1"), seed=3, policy_kwargs=kwargs, ent_coef=0.2)
+    # Short policy steps (κ_π 3): after 150 steps π stays away from one-hot, where float32 leaves no digits to compare.
+    model = SelfReflectAC(
+        "BlendedPolicy", gym.make("Acrobot-v1"), seed=3, policy_kwargs=kwargs, ent_coef=0.2, policy_kappa=3.0
+    )
     model.learn(150)
     policy = model.policy
     assert (policy._layers is None) == (activation_fn is th.nn.ELU)

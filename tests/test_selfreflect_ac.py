@@ -118,7 +118,8 @@ def test_logs_the_training_quantities(tmp_path) -> None:
 
 
 def test_a_policy_actor_logs_its_entropy(tmp_path) -> None:
-    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), seed=0, policy_kwargs=dict(actor_output="policy"))
+    kwargs = dict(policy_kwargs=dict(actor_output="policy"), policy_kappa=3.0)  # short steps: H moves slowly
+    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), seed=0, **kwargs)
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(600, log_interval=1)
     with open(tmp_path / "progress.csv") as file:
