@@ -1,6 +1,6 @@
 """
-Learning steps/s of SelfReflectAC (its defaults, the paper's configuration, the policy actor) against stock SB3
-A2C (default n_steps=5) on the same world.
+Learning steps/s of SelfReflectAC (its defaults, the paper's configuration, the policy actor without and
+with layer norm) against stock SB3 A2C (default n_steps=5) on the same world.
 
 All learn for the same number of environment steps in one process, alternating, several times;
 the script prints each run, the medians and their ratios (target: SelfReflectAC / A2C >= 1.0).
@@ -29,6 +29,7 @@ SELFREFLECT = {
     "SelfReflectAC": {},
     "SelfReflectAC (paper)": paper_hyperparameters(),
     "SelfReflectAC (policy actor)": {"policy_kwargs": {"actor_output": "policy"}},
+    "SelfReflectAC (policy actor, layer norm)": {"policy_kwargs": {"actor_output": "policy", "layer_norm": True}},
 }
 
 
@@ -62,11 +63,11 @@ def main() -> None:
     for repeat in range(args.repeats):
         for algo in rates:
             rates[algo].append(steps_per_second(algo, args.steps, seed=repeat))
-            print(f"repeat {repeat}  {algo:28s} {rates[algo][-1]:8.0f} steps/s")
+            print(f"repeat {repeat}  {algo:40s} {rates[algo][-1]:8.0f} steps/s")
     medians = {algo: statistics.median(values) for algo, values in rates.items()}
     print(f"\n{ENV_ID}, {args.steps} learning steps, {args.repeats} repeats, torch threads {args.threads}")
     for algo, median in medians.items():
-        print(f"  {algo:28s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
+        print(f"  {algo:40s} median {median:8.0f} steps/s  (min {min(rates[algo]):.0f}, max {max(rates[algo]):.0f})")
     table = [
         "| learner | steps/s (median, min–max) | ratio to A2C (median, min–max) |",
         "|---|---|---|",

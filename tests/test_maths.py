@@ -221,13 +221,21 @@ def test_the_policy_actors_gradients_are_autograds(
             values = {param: th.full_like(param, np.nan) for param in params}
             value = policy.value_gradients(q, forward_pass, action, values)
             actor = {param: th.full_like(param, np.nan) for param in policy.actor_parameters()}
-            policy.policy_gradients(q, forward_pass, action, entropy_coef, actor)
+            entropy = policy.policy_gradients(q, forward_pass, action, entropy_coef, actor)
+            # Both gradients by one backward sweep (the algorithm's path): the two calls' numbers, to the bit.
+            values_too = {param: th.full_like(param, np.nan) for param in params}
+            actor_too = {param: th.full_like(param, np.nan) for param in policy.actor_parameters()}
+            policy.policy_gradients(*policy.forward_for_gradients(obs), action, entropy_coef, actor_too, values_too)
+            for mine, theirs in ((values, values_too), (actor, actor_too)):
+                assert all(th.equal(mine[param], theirs[param]) for param in mine)
             # Autograd through the modules: V reads every preference; the policy's objective.
             preferences = policy.actor_net(features)
             want_value = policy.critic_net(preferences)[0, 0]
             log_probs = th.log_softmax(preferences, dim=1)[0]
             objective = log_probs[action] - entropy_coef * (log_probs.exp() * log_probs).sum()
             assert value == pytest.approx(want_value.item(), rel=1e-6)
+            pi = log_probs.exp().detach().double().numpy()
+            assert entropy == pytest.approx(-(pi * np.log(pi)).sum(), rel=1e-5)
             for param, grad in zip(params, th.autograd.grad(want_value, params, retain_graph=True)):
                 np.testing.assert_allclose(values[param].numpy(), grad.numpy(), rtol=1e-5, atol=1e-7)
             want = th.autograd.grad(objective, policy.actor_parameters())
@@ -321,6 +329,20 @@ def test_the_policy_actor_draws_its_actions_from_the_softmax() -> None:
     # Five standard deviations of a binomial count.
     np.testing.assert_array_less(np.abs(counts - 3000 * probs), 5 * np.sqrt(3000 * probs * (1 - probs)))
     assert probs.max() - probs.min() > 0.1  # not a uniform policy, which any draw would match
+
+
+def test_the_policy_actors_draw_is_numpys_choice_draw_for_draw() -> None:
+    model = SelfReflectAC("BlendedPolicy", gym.make("CartPole-v1"), seed=0, policy_kwargs=dict(actor_output="policy"))
+    preferences = np.random.default_rng(1).normal(scale=4.0, size=(2000, 1, 2)).astype(np.float32)
+    model._rng = np.random.default_rng(7)
+    reference = np.random.default_rng(7)
+    draws = [model._draw(th.as_tensor(q)) for q in preferences]
+    for q, draw in zip(preferences, draws):
+        p = th.softmax(th.as_tensor(q), dim=1)[0].double().numpy()
+        assert draw == reference.choice(2, p=p / p.sum())
+    assert 0 < sum(draws) < len(draws)
+    with pytest.raises(ValueError, match="probabilities are not finite"):
+        model._draw(th.tensor([[np.nan, 0.0]]))
 
 
 class ShiftedPolicy(BlendedPolicy):

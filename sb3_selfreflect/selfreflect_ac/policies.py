@@ -1,6 +1,6 @@
 """The blended actor-critic network: an actor layer of action values feeding a critic unit."""
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal, NamedTuple
 
 import torch as th
@@ -67,7 +67,8 @@ def _layer_forward(layer: _Layer, x: th.Tensor) -> th.Tensor:
         return nn.functional.linear(x, layer.weight, layer.bias)  # type: ignore[arg-type]
     if layer.kind == "norm":
         module: nn.LayerNorm = layer.module  # type: ignore[assignment]
-        return nn.functional.layer_norm(x, module.normalized_shape, None, None, module.eps)
+        # F.layer_norm's kernel, without its Python wrapper.
+        return th.layer_norm(x, module.normalized_shape, None, None, module.eps)
     return CLOSED_FORM_ACTIVATIONS[type(layer.module)][0](x)
 
 
@@ -76,22 +77,29 @@ def _layer_backward(
     grad: th.Tensor,
     inputs: th.Tensor,
     output: th.Tensor,
-    gradients: Mapping[th.Tensor, th.Tensor],
+    gradients: Sequence[Mapping[th.Tensor, th.Tensor]],
     need_input_grad: bool,
 ) -> th.Tensor:
-    """One layer's backward for a batch of one: its parameters' gradients into ``gradients``, the input's returned."""
+    """
+    One layer's backward for one observation and k output gradients (a row each): row j's
+    parameter gradients into ``gradients[j]``, the input's gradients (k rows) returned.
+    """
     if layer.kind == "linear":
         weight: th.Tensor = layer.weight  # type: ignore[assignment]
-        th.mm(grad.t(), inputs, out=gradients[weight])
-        if layer.bias is not None:
-            gradients[layer.bias].copy_(grad[0])
+        # One row, the value actor's: without chunk's cost.
+        rows: Sequence[th.Tensor] = grad.chunk(len(gradients)) if len(gradients) > 1 else (grad,)
+        for row, destination in zip(rows, gradients):
+            th.mm(row.t(), inputs, out=destination[weight])
+            if layer.bias is not None:
+                destination[layer.bias].copy_(row[0])
         return grad.mm(weight) if need_input_grad else grad
     if layer.kind == "norm":
         module: nn.LayerNorm = layer.module  # type: ignore[assignment]
         shape = list(module.normalized_shape)
-        _, mean, rstd = th.ops.aten.native_layer_norm(inputs, shape, None, None, module.eps)
+        batch = inputs.expand(len(grad), -1)
+        _, mean, rstd = th.ops.aten.native_layer_norm(batch, shape, None, None, module.eps)
         mask = [True, False, False]  # the input's gradient only: no affine parameters
-        return th.ops.aten.native_layer_norm_backward(grad, inputs, shape, mean, rstd, None, None, mask)[0]
+        return th.ops.aten.native_layer_norm_backward(grad, batch, shape, mean, rstd, None, None, mask)[0]
     return CLOSED_FORM_ACTIVATIONS[type(layer.module)][1](grad, output)
 
 
@@ -364,25 +372,36 @@ class BlendedPolicy(BasePolicy):
             for param, grad in zip(gradients, grads):
                 gradients[param].copy_(grad)
             return float(value.item())
+        with th.no_grad():
+            readout, output_grad = self._critic_backward(q_values, action, gradients)
+            self._backward(layers, output_grad, forward_pass, [gradients])
+        return readout
+
+    def _critic_backward(
+        self, q_values: th.Tensor, action: int, gradients: Mapping[th.Tensor, th.Tensor]
+    ) -> tuple[float, th.Tensor]:
+        """
+        V(s) and its gradient through the critic unit, under its caller's ``no_grad``: the critic's
+        weights' gradient into ``gradients``, and ∂V/∂Q at the actor layer's output returned (shape
+        (1, n_actions)).
+        """
         weighted = self.critic_head != "unit"
         weight = self.critic_net.weight
-        with th.no_grad():
-            # value_from_q's operations, the unit head's gather as a slice.
-            readout = q_values if weighted else q_values[:, action : action + 1]
-            value = nn.functional.linear(readout, weight)
-            grad_z = th.ones_like(value)  # ∂V/∂z of the critic unit's output z
-            if self.critic_activation == "sigmoid":
-                value = th.sigmoid(value)
-                grad_z = th.ops.aten.sigmoid_backward(grad_z, value)
-            if weight.requires_grad:
-                th.mm(grad_z.t(), readout, out=gradients[weight])
-            if every_unit:
-                grad = grad_z.mm(weight)
-            else:
-                grad = th.zeros_like(q_values)
-                grad[0, action] = grad_z.mm(weight)[0, action if weighted else 0]
-            self._backward(layers, grad, forward_pass, gradients)
-        return float(value.item())
+        # value_from_q's operations, the unit head's gather as a slice.
+        readout = q_values if weighted else q_values[:, action : action + 1]
+        value = nn.functional.linear(readout, weight)
+        grad_z = th.ones_like(value)  # ∂V/∂z of the critic unit's output z
+        if self.critic_activation == "sigmoid":
+            value = th.sigmoid(value)
+            grad_z = th.ops.aten.sigmoid_backward(grad_z, value)
+        if weight.requires_grad:
+            th.mm(grad_z.t(), readout, out=gradients[weight])
+        if self.actor_output == "policy":
+            grad = grad_z.mm(weight)
+        else:
+            grad = th.zeros_like(q_values)
+            grad[0, action] = grad_z.mm(weight)[0, action if weighted else 0]
+        return float(value.item()), grad
 
     def policy_gradients(
         self,
@@ -391,7 +410,8 @@ class BlendedPolicy(BasePolicy):
         action: int,
         entropy_coef: float,
         gradients: Mapping[th.Tensor, th.Tensor],
-    ) -> None:
+        value_gradients: Mapping[th.Tensor, th.Tensor] | None = None,
+    ) -> float:
         """
         ∇ [log π(a|s) + ``entropy_coef`` · H(π(s))] with respect to the actor's parameters, written
         into ``gradients`` (``actor_output="policy"``). At the actor layer it is
@@ -402,29 +422,42 @@ class BlendedPolicy(BasePolicy):
         :param action: the action taken
         :param entropy_coef: c, the weight of the policy's entropy H = −Σ_i π(i) log π(i)
         :param gradients: for each actor parameter, the tensor of its shape that receives the gradient
+        :param value_gradients: if given, also receives ∇V(s) as :meth:`value_gradients` writes it, by
+            the same backward sweep (the two gradients a batch of two rows through the actor net)
+        :return: the entropy H(π(s))
         """
         if self._layers is None:
+            if value_gradients is not None:
+                self.value_gradients(q_values, forward_pass, action, value_gradients)
             log_probs = th.log_softmax(q_values, dim=1)[0]
             entropy = -(log_probs.exp() * log_probs).sum()
             objective = log_probs[action] + entropy_coef * entropy
             for param, grad in zip(gradients, th.autograd.grad(objective, list(gradients))):
                 gradients[param].copy_(grad)
-            return
+            return float(entropy.detach())
         with th.no_grad():
             log_probs = th.log_softmax(q_values, dim=1)
             probs = log_probs.exp()
+            entropy = -(probs * log_probs).sum()
             grad = -probs
             grad[0, action] += 1.0
             if entropy_coef:
-                entropy = -(probs * log_probs).sum()
                 grad -= entropy_coef * probs * (log_probs + entropy)
-            self._backward(self._layers, grad, forward_pass, gradients)
+            if value_gradients is None:
+                self._backward(self._layers, grad, forward_pass, [gradients])
+            else:
+                value_grad = self._critic_backward(q_values, action, value_gradients)[1]
+                self._backward(self._layers, th.cat([value_grad, grad]), forward_pass, [value_gradients, gradients])
+        return float(entropy)
 
     @staticmethod
     def _backward(
-        layers: list[_Layer], grad: th.Tensor, forward_pass: ForwardPass, gradients: Mapping[th.Tensor, th.Tensor]
+        layers: list[_Layer],
+        grad: th.Tensor,
+        forward_pass: ForwardPass,
+        gradients: Sequence[Mapping[th.Tensor, th.Tensor]],
     ) -> None:
-        """Back from the actor layer's output gradient ``grad`` through every layer, into ``gradients``."""
+        """Back from the actor layer's output gradients ``grad`` (a row each of ``gradients``) through the layers."""
         for index in range(len(layers) - 1, -1, -1):
             grad = _layer_backward(
                 layers[index], grad, forward_pass[index], forward_pass[index + 1], gradients, index > 0

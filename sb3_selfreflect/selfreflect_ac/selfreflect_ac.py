@@ -327,17 +327,18 @@ class SelfReflectAC(BaseAlgorithm):
         self.actor_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, *options)
         self.critic_learning_trace = th.zeros(n_critic, device=self.device)
         self.actor_learning_trace = th.zeros(n_actor, device=self.device)
-        # The policy's own trace and gradient over θ, when the actor layer is a policy.
-        self.policy_trace = (
-            EligibilityTrace(n_actor, self.gamma, self.trace_lambda, device=self.device) if self.policy_actor else None
-        )
-        self._policy_gradient = th.zeros_like(self._actor_flat)
-        self._policy_gradient_views: dict[th.Tensor, th.Tensor] = dict(
-            zip(self._actor_params, _views(self._policy_gradient, self._actor_params))
-        )
-        self._policy_step = th.zeros_like(self._actor_flat)
+        # The policy's own trace, gradient and step over θ, when the actor layer is a policy.
+        self.policy_trace: EligibilityTrace | None = None
+        self._policy_gradient: th.Tensor | None = None
+        self._policy_gradient_views: dict[th.Tensor, th.Tensor] = {}
+        self._policy_step: th.Tensor | None = None
         self._pending_policy: tuple[th.Tensor, ForwardPass, int] | None = None
         if self.policy_actor:
+            self.policy_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, device=self.device)
+            self._policy_gradient = th.zeros_like(self._actor_flat)
+            views = _views(self._policy_gradient, self._actor_params)
+            self._policy_gradient_views = dict(zip(self._actor_params, views))
+            self._policy_step = th.zeros_like(self._actor_flat)
             self.exploration_rate = 0.0  # a policy explores by its draws: predict adds no ε
         self.averaged_policy = copy.deepcopy(self.policy) if self.average_share is not None else None
         # The tensors the average moves, and the learning ones it moves towards (detached views of both).
@@ -587,18 +588,18 @@ class SelfReflectAC(BaseAlgorithm):
     def _act_with_gradients(self, obs_tensor: th.Tensor, explore: bool) -> tuple[int, float, th.Tensor, th.Tensor]:
         """
         Choose the action (ε-greedy if ``explore``, which also adds s to the feature statistics; a draw
-        from a policy) and take ∇V(s) for both parameter groups (:meth:`_value_and_gradients`). A
-        policy's own gradient waits for the TD error's sign (:meth:`_update`).
+        from a policy) and take ∇V(s) for both parameter groups (:meth:`_value_and_gradients`). With
+        a policy, V(s) only: ∇V(s) waits, with the policy's own gradient, for the TD error's sign,
+        and :meth:`_update` takes both by one backward sweep into the tensors returned here.
         """
         q_values, forward_pass = self.policy.forward_for_gradients(obs_tensor, observe=explore)
         if self.policy_actor:
-            if explore:
-                probs = self.policy.probabilities(q_values)[0].double().numpy()
-                action = int(self._rng.choice(len(probs), p=probs / probs.sum()))
-            else:
-                action = int(self.policy.winners(q_values).item())
+            action = self._draw(q_values) if explore else int(self.policy.winners(q_values).item())
             self._pending_policy = (q_values, forward_pass, action)
-        elif explore and self._rng.random() < self.exploration_rate:
+            with th.no_grad():
+                value = float(self.policy.value_from_q(q_values).item())
+            return action, value, self._critic_gradient, self._actor_gradient
+        if explore and self._rng.random() < self.exploration_rate:
             action = int(self._rng.integers(self.policy.n_actions))
             if self.cut_traces_on_exploration and action != int(self.policy.winners(q_values).item()):
                 self.critic_trace.reset()
@@ -606,6 +607,22 @@ class SelfReflectAC(BaseAlgorithm):
         else:
             action = int(self.policy.winners(q_values).item())
         return (action, *self._value_and_gradients(q_values, forward_pass, action))
+
+    def _draw(self, q_values: th.Tensor) -> int:
+        """
+        An action drawn from π(·|s) by its inverse CDF: numpy's ``Generator.choice(p=π)``, draw for
+        draw (its cumulative sum, its normalisation and one uniform), without its checks of p,
+        which cost more than the rest of the draw.
+        """
+        probs = self.policy.probabilities(q_values)[0].double().numpy()
+        cdf = np.cumsum(probs / probs.sum())
+        cdf /= cdf[-1]
+        if not np.isfinite(cdf[-1]):
+            raise ValueError(
+                f"the policy's probabilities are not finite at step {self.num_timesteps} ({probs}): the actor's "
+                "preferences overflowed or are NaN; lower actor_learning_rate or set policy_kappa"
+            )
+        return int(cdf.searchsorted(self._rng.random(), side="right"))
 
     def _value_and_gradients(
         self, q_values: th.Tensor, forward_pass: ForwardPass, action: int
@@ -626,9 +643,11 @@ class SelfReflectAC(BaseAlgorithm):
             # Before any step: the gradient is the one of the forward pass that chose the action.
             q_values, forward_pass, action = self._pending_policy
             entropy_coef = self.ent_coef * float(np.sign(td_error))
-            self.policy.policy_gradients(q_values, forward_pass, action, entropy_coef, self._policy_gradient_views)
+            entropy = self.policy.policy_gradients(
+                q_values, forward_pass, action, entropy_coef, self._policy_gradient_views, self._gradient_views
+            )
             self._pending_policy = None
-            self.logger.record_mean("train/entropy", float(th.special.entr(self.policy.probabilities(q_values)).sum()))
+            self.logger.record_mean("train/entropy", entropy)
         critic_alpha, actor_alpha = self._step_sizes()
         critic_step, actor_step = self._step_buffers
         self._update_group(
@@ -654,7 +673,7 @@ class SelfReflectAC(BaseAlgorithm):
 
     def _update_policy(self, td_error: float, apply: bool) -> None:
         """The policy's trace and step Δθ = α_π δ e_π, bounded (``policy_kappa``), into its learning trace."""
-        assert self.policy_trace is not None
+        assert self.policy_trace is not None and self._policy_gradient is not None and self._policy_step is not None
         gradient = self._policy_gradient
         e = self.policy_trace.step(gradient, td_error)
         alpha = self.actor_lr_schedule(self._current_progress_remaining)
