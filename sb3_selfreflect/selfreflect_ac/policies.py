@@ -31,8 +31,15 @@ CLOSED_FORM_ACTIVATIONS: dict[type[nn.Module], tuple[Activation, Callable[[th.Te
     nn.ReLU: (th.relu, lambda grad, out: th.ops.aten.threshold_backward(grad, out, 0)),
     nn.Identity: (lambda x: x, lambda grad, out: grad),
 }
-ForwardPass = list[th.Tensor]
-"""What :meth:`BlendedPolicy.value_gradients` needs of a forward pass: the actor net's input and each layer's output."""
+
+
+class ForwardPass(NamedTuple):
+    """What the closed-form backward (:meth:`BlendedPolicy.value_gradients`) needs of a forward pass."""
+
+    outputs: list[th.Tensor]
+    """the actor net's input, then each layer's output"""
+    norm_statistics: dict[int, tuple[th.Tensor, th.Tensor]]
+    """each norm layer's mean and 1/std of its input, by the layer's index (its backward reads them)"""
 
 
 class _Layer(NamedTuple):
@@ -75,15 +82,16 @@ def _layer_forward(layer: _Layer, x: th.Tensor) -> th.Tensor:
 def _layer_backward(
     layer: _Layer,
     grad: th.Tensor,
-    inputs: th.Tensor,
-    output: th.Tensor,
+    forward_pass: ForwardPass,
+    index: int,
     gradients: Sequence[Mapping[th.Tensor, th.Tensor]],
-    need_input_grad: bool,
 ) -> th.Tensor:
     """
-    One layer's backward for one observation and k output gradients (a row each): row j's
-    parameter gradients into ``gradients[j]``, the input's gradients (k rows) returned.
+    The backward of layer ``index`` for one observation and k output gradients (a row each): row
+    j's parameter gradients into ``gradients[j]``, the input's gradients (k rows) returned (the
+    first layer's: its output gradients, unchanged, as no one reads them).
     """
+    inputs, output = forward_pass.outputs[index], forward_pass.outputs[index + 1]
     if layer.kind == "linear":
         weight: th.Tensor = layer.weight  # type: ignore[assignment]
         # One row, the value actor's: without chunk's cost.
@@ -92,14 +100,16 @@ def _layer_backward(
             th.mm(row.t(), inputs, out=destination[weight])
             if layer.bias is not None:
                 destination[layer.bias].copy_(row[0])
-        return grad.mm(weight) if need_input_grad else grad
+        return grad.mm(weight) if index > 0 else grad
     if layer.kind == "norm":
         module: nn.LayerNorm = layer.module  # type: ignore[assignment]
-        shape = list(module.normalized_shape)
-        batch = inputs.expand(len(grad), -1)
-        _, mean, rstd = th.ops.aten.native_layer_norm(batch, shape, None, None, module.eps)
+        n_rows = len(grad)
+        # Contiguous: the CPU kernel reads mean and 1/std by their data pointer, past a broadcast's one row.
+        mean, rstd = (statistic.expand(n_rows, -1).contiguous() for statistic in forward_pass.norm_statistics[index])
         mask = [True, False, False]  # the input's gradient only: no affine parameters
-        return th.ops.aten.native_layer_norm_backward(grad, batch, shape, mean, rstd, None, None, mask)[0]
+        return th.ops.aten.native_layer_norm_backward(
+            grad, inputs.expand(n_rows, -1), list(module.normalized_shape), mean, rstd, None, None, mask
+        )[0]
     return CLOSED_FORM_ACTIVATIONS[type(layer.module)][1](grad, output)
 
 
@@ -332,12 +342,22 @@ class BlendedPolicy(BasePolicy):
         :return: the Q-values, shape (1, n_actions), and the pass's intermediate values
         """
         if self._layers is None:
-            return self.q_values(obs, observe), []
+            return self.q_values(obs, observe), ForwardPass([], {})
+        forward_pass = ForwardPass([], {})
+        outputs = forward_pass.outputs
         with th.no_grad():
-            outputs = [self._features(obs, observe)]
-            for layer in self._layers:
-                outputs.append(_layer_forward(layer, outputs[-1]))
-        return outputs[-1], outputs
+            outputs.append(self._features(obs, observe))
+            for index, layer in enumerate(self._layers):
+                if layer.kind == "norm":
+                    # The kernel th.layer_norm runs, keeping the statistics its backward needs.
+                    module: nn.LayerNorm = layer.module  # type: ignore[assignment]
+                    shape = list(module.normalized_shape)
+                    output, *statistics = th.ops.aten.native_layer_norm(outputs[-1], shape, None, None, module.eps)
+                    forward_pass.norm_statistics[index] = (statistics[0], statistics[1])
+                    outputs.append(output)
+                else:
+                    outputs.append(_layer_forward(layer, outputs[-1]))
+        return outputs[-1], forward_pass
 
     def value_gradients(
         self,
@@ -459,9 +479,7 @@ class BlendedPolicy(BasePolicy):
     ) -> None:
         """Back from the actor layer's output gradients ``grad`` (a row each of ``gradients``) through the layers."""
         for index in range(len(layers) - 1, -1, -1):
-            grad = _layer_backward(
-                layers[index], grad, forward_pass[index], forward_pass[index + 1], gradients, index > 0
-            )
+            grad = _layer_backward(layers[index], grad, forward_pass, index, gradients)
 
     def _features(self, obs: PyTorchObs, observe: bool) -> th.Tensor:
         features = self.extract_features(obs, self.features_extractor)
