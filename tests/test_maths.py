@@ -13,6 +13,7 @@ from helpers import (
     sigmoid,
 )
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.torch_layers import FlattenExtractor
 
 from sb3_selfreflect import BlendedPolicy, EligibilityTrace, SelfReflectAC, paper_hyperparameters
 from sb3_selfreflect.common.normalization import RewardScaler, RunningMeanVar
@@ -159,6 +160,24 @@ def autograd_value_gradients(policy: BlendedPolicy, obs: th.Tensor, action: int)
     value = policy.value_from_q(q, taken)[0]
     params = policy.critic_parameters() + policy.actor_parameters()
     return value.item(), list(th.autograd.grad(value, params))
+
+
+class _OwnFlatten(FlattenExtractor):
+    """A features extractor of the user's: SB3's features path, not the policy's shortcut."""
+
+
+@pytest.mark.parametrize("env_id", ["FrozenLake-v1", "CartPole-v1"])
+def test_the_policys_features_are_sb3s_features_extractors(env_id: str) -> None:
+    env = gym.make(env_id)
+    for extractor in (FlattenExtractor, _OwnFlatten):
+        policy = BlendedPolicy(env.observation_space, env.action_space, features_extractor_class=extractor)
+        assert policy._flattens == (extractor is FlattenExtractor)
+        for seed in range(5):
+            obs, _ = policy.obs_to_tensor(env.observation_space.sample())  # one-hot for FrozenLake's Discrete
+            policy.feature_normalizer.update(th.randn(policy.features_dim, generator=th.Generator().manual_seed(seed)))
+            want = policy.feature_normalizer.normalize(policy.extract_features(obs, policy.features_extractor))
+            assert th.equal(policy._features(obs, observe=False), want)
+            assert want.shape == (1, policy.features_dim)
 
 
 @pytest.mark.parametrize("activation_fn", [th.nn.Tanh, th.nn.ReLU, th.nn.Sigmoid])

@@ -1,11 +1,12 @@
 """The blended actor-critic network: an actor layer of action values feeding a critic unit."""
 
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
@@ -25,12 +26,18 @@ Activation = Callable[[th.Tensor], th.Tensor]
 # The hidden activations whose gradient the policy writes out itself: the forward function, and the
 # backward from the upstream gradient and the activation's output, by the kernels autograd runs
 # (the same numbers to the bit: a formula of our own rounds differently where the kernel fuses).
+# The kernels are called by their overloads (``.default``): the overload packet's Python dispatch
+# costs more than the kernel on these small tensors.
 CLOSED_FORM_ACTIVATIONS: dict[type[nn.Module], tuple[Activation, Callable[[th.Tensor, th.Tensor], th.Tensor]]] = {
-    nn.Tanh: (th.tanh, th.ops.aten.tanh_backward),
-    nn.Sigmoid: (th.sigmoid, th.ops.aten.sigmoid_backward),
-    nn.ReLU: (th.relu, lambda grad, out: th.ops.aten.threshold_backward(grad, out, 0)),
+    nn.Tanh: (th.tanh, th.ops.aten.tanh_backward.default),
+    nn.Sigmoid: (th.sigmoid, th.ops.aten.sigmoid_backward.default),
+    nn.ReLU: (th.relu, lambda grad, out: th.ops.aten.threshold_backward.default(grad, out, 0)),
     nn.Identity: (lambda x: x, lambda grad, out: grad),
 }
+
+
+# native_layer_norm_backward's output mask: the input's gradient only (no affine parameters).
+_INPUT_GRADIENT_ONLY = [True, False, False]
 
 
 class ForwardPass(NamedTuple):
@@ -74,8 +81,8 @@ def _layer_forward(layer: _Layer, x: th.Tensor) -> th.Tensor:
         return nn.functional.linear(x, layer.weight, layer.bias)  # type: ignore[arg-type]
     if layer.kind == "norm":
         module: nn.LayerNorm = layer.module  # type: ignore[assignment]
-        # F.layer_norm's kernel, without its Python wrapper.
-        return th.layer_norm(x, module.normalized_shape, None, None, module.eps)
+        # The kernel F.layer_norm runs, without its wrappers.
+        return th.native_layer_norm(x, module.normalized_shape, None, None, module.eps)[0]
     return CLOSED_FORM_ACTIVATIONS[type(layer.module)][0](x)
 
 
@@ -104,11 +111,13 @@ def _layer_backward(
     if layer.kind == "norm":
         module: nn.LayerNorm = layer.module  # type: ignore[assignment]
         n_rows = len(grad)
-        # Contiguous: the CPU kernel reads mean and 1/std by their data pointer, past a broadcast's one row.
-        mean, rstd = (statistic.expand(n_rows, -1).contiguous() for statistic in forward_pass.norm_statistics[index])
-        mask = [True, False, False]  # the input's gradient only: no affine parameters
-        return th.ops.aten.native_layer_norm_backward(
-            grad, inputs.expand(n_rows, -1), list(module.normalized_shape), mean, rstd, None, None, mask
+        mean, rstd = forward_pass.norm_statistics[index]
+        if n_rows > 1:
+            # Copies: the CPU kernel reads mean and 1/std by their data pointer, past a broadcast's one row.
+            mean, rstd = mean.expand(n_rows, -1).contiguous(), rstd.expand(n_rows, -1).contiguous()
+            inputs = inputs.expand(n_rows, -1)
+        return th.ops.aten.native_layer_norm_backward.default(
+            grad, inputs, module.normalized_shape, mean, rstd, None, None, _INPUT_GRADIENT_ONLY
         )[0]
     return CLOSED_FORM_ACTIVATIONS[type(layer.module)][1](grad, output)
 
@@ -274,6 +283,10 @@ class BlendedPolicy(BasePolicy):
         own = type(self).q_values is BlendedPolicy.q_values and type(self).value_from_q is BlendedPolicy.value_from_q
         extractor_learns = any(True for _ in self.features_extractor.parameters())
         self._layers = _closed_form_layers(self.actor_net) if own and not extractor_learns else None
+        self._flattens = (
+            type(self.features_extractor) is FlattenExtractor
+            and type(self).extract_features is BasePolicy.extract_features
+        )
 
     def _init_weights(self) -> None:
         actor_layers = [module for module in self.actor_net if isinstance(module, nn.Linear)]
@@ -351,9 +364,9 @@ class BlendedPolicy(BasePolicy):
                 if layer.kind == "norm":
                     # The kernel th.layer_norm runs, keeping the statistics its backward needs.
                     module: nn.LayerNorm = layer.module  # type: ignore[assignment]
-                    shape = list(module.normalized_shape)
-                    output, *statistics = th.ops.aten.native_layer_norm(outputs[-1], shape, None, None, module.eps)
-                    forward_pass.norm_statistics[index] = (statistics[0], statistics[1])
+                    shape = module.normalized_shape
+                    output, mean, rstd = th.native_layer_norm(outputs[-1], shape, None, None, module.eps)
+                    forward_pass.norm_statistics[index] = (mean, rstd)
                     outputs.append(output)
                 else:
                     outputs.append(_layer_forward(layer, outputs[-1]))
@@ -460,7 +473,7 @@ class BlendedPolicy(BasePolicy):
             probs = log_probs.exp()
             entropy = -(probs * log_probs).sum()
             grad = -probs
-            grad[0, action] += 1.0
+            grad.select(1, action).add_(1.0)
             if entropy_coef:
                 grad -= entropy_coef * probs * (log_probs + entropy)
             if value_gradients is None:
@@ -482,7 +495,13 @@ class BlendedPolicy(BasePolicy):
             grad = _layer_backward(layers[index], grad, forward_pass, index, gradients)
 
     def _features(self, obs: PyTorchObs, observe: bool) -> th.Tensor:
-        features = self.extract_features(obs, self.features_extractor)
+        if self._flattens:
+            # FlattenExtractor's one operation without its two module calls (twice a learning step).
+            # (A Dict space has no FlattenExtractor: the preprocessed observation is one tensor.)
+            preprocessed = cast(th.Tensor, preprocess_obs(obs, self.observation_space, self.normalize_images))
+            features = preprocessed.flatten(1)
+        else:
+            features = self.extract_features(obs, self.features_extractor)
         if self.feature_normalizer is not None:
             if observe:
                 self.feature_normalizer.update(features[0])
@@ -498,7 +517,8 @@ class BlendedPolicy(BasePolicy):
         if self.critic_head == "unit":
             chosen = self.winners(q_values) if actions is None else actions
             q_values = q_values.gather(1, chosen.unsqueeze(1))
-        z = self.critic_net(q_values).squeeze(-1)
+        # The critic's Linear without its module call (twice a learning step).
+        z = nn.functional.linear(q_values, self.critic_net.weight).squeeze(-1)
         return th.sigmoid(z) if self.critic_activation == "sigmoid" else z
 
     def winners(self, q_values: th.Tensor) -> th.Tensor:
