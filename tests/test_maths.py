@@ -169,11 +169,12 @@ class _OwnFlatten(FlattenExtractor):
 @pytest.mark.parametrize("env_id", ["FrozenLake-v1", "CartPole-v1"])
 def test_the_policys_features_are_sb3s_features_extractors(env_id: str) -> None:
     env = gym.make(env_id)
+    env.observation_space.seed(0)
     for extractor in (FlattenExtractor, _OwnFlatten):
         policy = BlendedPolicy(env.observation_space, env.action_space, features_extractor_class=extractor)
         assert policy._flattens == (extractor is FlattenExtractor)
         for seed in range(5):
-            obs, _ = policy.obs_to_tensor(env.observation_space.sample())  # one-hot for FrozenLake's Discrete
+            obs, _ = policy.obs_to_tensor(env.observation_space.sample())  # preprocess_obs one-hots a Discrete
             policy.feature_normalizer.update(th.randn(policy.features_dim, generator=th.Generator().manual_seed(seed)))
             want = policy.feature_normalizer.normalize(policy.extract_features(obs, policy.features_extractor))
             assert th.equal(policy._features(obs, observe=False), want)
