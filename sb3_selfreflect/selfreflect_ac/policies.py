@@ -80,10 +80,15 @@ def _layer_forward(layer: _Layer, x: th.Tensor) -> th.Tensor:
     if layer.kind == "linear":
         return nn.functional.linear(x, layer.weight, layer.bias)  # type: ignore[arg-type]
     if layer.kind == "norm":
-        module: nn.LayerNorm = layer.module  # type: ignore[assignment]
-        # The kernel F.layer_norm runs, without its wrappers.
-        return th.native_layer_norm(x, module.normalized_shape, None, None, module.eps)[0]
+        return _norm_forward(layer, x)[0]
     return CLOSED_FORM_ACTIVATIONS[type(layer.module)][0](x)
+
+
+def _norm_forward(layer: _Layer, x: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """A norm layer's output, and the mean and 1/std of its input (what its backward reads)."""
+    module: nn.LayerNorm = layer.module  # type: ignore[assignment]
+    # The kernel F.layer_norm runs, without its wrappers.
+    return th.native_layer_norm(x, module.normalized_shape, None, None, module.eps)
 
 
 def _layer_backward(
@@ -362,10 +367,7 @@ class BlendedPolicy(BasePolicy):
             outputs.append(self._features(obs, observe))
             for index, layer in enumerate(self._layers):
                 if layer.kind == "norm":
-                    # The kernel th.layer_norm runs, keeping the statistics its backward needs.
-                    module: nn.LayerNorm = layer.module  # type: ignore[assignment]
-                    shape = module.normalized_shape
-                    output, mean, rstd = th.native_layer_norm(outputs[-1], shape, None, None, module.eps)
+                    output, mean, rstd = _norm_forward(layer, outputs[-1])
                     forward_pass.norm_statistics[index] = (mean, rstd)
                     outputs.append(output)
                 else:
