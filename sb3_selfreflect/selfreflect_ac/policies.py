@@ -26,8 +26,8 @@ Activation = Callable[[th.Tensor], th.Tensor]
 # The hidden activations whose gradient the policy writes out itself: the forward function, and the
 # backward from the upstream gradient and the activation's output, by the kernels autograd runs
 # (the same numbers to the bit: a formula of our own rounds differently where the kernel fuses).
-# The kernels are called by their overloads (``.default``): the overload packet's Python dispatch
-# costs more than the kernel on these small tensors.
+# The kernels are called by their overloads (``.default``): an overload packet adds a Python
+# dispatch to every call (with the layer norm's, 7 % of the policy actor's step in a profile).
 CLOSED_FORM_ACTIVATIONS: dict[type[nn.Module], tuple[Activation, Callable[[th.Tensor, th.Tensor], th.Tensor]]] = {
     nn.Tanh: (th.tanh, th.ops.aten.tanh_backward.default),
     nn.Sigmoid: (th.sigmoid, th.ops.aten.sigmoid_backward.default),
