@@ -23,6 +23,22 @@ def test_constant_scores_have_a_zero_width_interval() -> None:
     assert tuple(statistics.iqm([0.8] * 10)) == pytest.approx((0.8, 0.8, 0.8))
 
 
+def test_the_interval_is_the_seeds_on_every_call_and_leaves_numpys_generator_alone() -> None:
+    # rliable resamples by the global np.random (not the random_state it is given): unseeded, the
+    # same scores gave a new interval on each call (0.5525, then 0.5566, then 0.5558 for these).
+    scores = [0.51, 0.735, 0.49, 0.735, 0.715, 0.61, 0.47, 0.705, 0.73, 0.715]
+    np.random.seed(123)
+    expected_draw = np.random.random()
+    np.random.seed(123)
+    first = statistics.iqm(scores)
+    assert np.random.random() == expected_draw
+    np.random.random(5)  # the caller's generator moves on: the interval does not
+    assert statistics.iqm(scores) == first
+    assert statistics.iqm(scores, seed=1) != first
+    pair = statistics.probability_of_improvement(scores, scores[::-1], reps=200)
+    assert statistics.probability_of_improvement(scores, scores[::-1], reps=200) == pair
+
+
 def test_paired_difference_interval_by_hand() -> None:
     # Nine gains of 1 and one 0: a resampled mean is 1 − (zeros drawn)/10 with zeros ~ Binomial(10, 0.1).
     # P(mean <= 0.6) = P(zeros >= 4) = 0.013 < 2.5 % <= P(zeros >= 3) = 0.070, so the lower bound is 0.7;

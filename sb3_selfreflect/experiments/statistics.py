@@ -49,10 +49,20 @@ def _random_state(seed: int) -> np.random.RandomState:
 
 
 def _estimates(scores: Mapping[str, Any], function: Callable[..., Any], reps: int, seed: int) -> tuple[dict, dict]:
-    """rliable's interval estimates, without arch's warning about how rliable passes its generator."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        return library.get_interval_estimates(scores, function, reps=reps, random_state=_random_state(seed))
+    """
+    rliable's interval estimates, drawn from ``seed``, without arch's warning about how rliable
+    passes its generator. rliable's ``StratifiedBootstrap`` resamples by the global
+    ``np.random.choice`` (rliable 1.2, ``library.py``), not by the ``random_state`` it hands arch,
+    so the global generator is seeded here and given back as it was.
+    """
+    caller = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+            return library.get_interval_estimates(scores, function, reps=reps, random_state=_random_state(seed))
+    finally:
+        np.random.set_state(caller)
 
 
 def aggregate(
