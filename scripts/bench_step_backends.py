@@ -9,7 +9,7 @@ costs with nothing to do. It bounds what running the step another way could gain
 
     python scripts/bench_step_backends.py --calls 20000
 
-The C++ rows build two small extensions with the host's compiler (about a minute, cached by torch
+The C++ rows build one small extension with the host's compiler (about a minute, cached by torch
 afterwards); ``--no-cpp`` leaves them out.
 """
 
@@ -103,6 +103,7 @@ def main() -> None:
     env = gym.make("GridHoming-v0")
     model = SelfReflectAC("BlendedPolicy", env, seed=0, policy_kwargs={"actor_output": "policy", "layer_norm": True})
     policy = model.policy
+    env.observation_space.seed(0)
     obs = th.as_tensor(env.observation_space.sample()).unsqueeze(0)
     linears = [m for m in policy.actor_net if isinstance(m, nn.Linear)]
     weights = [m.weight.detach() for m in linears]
