@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install test test-fast lint format demo studio clean
 
-$(STAMP): setup.cfg pyproject.toml
+$(STAMP): setup.cfg setup.py pyproject.toml sb3_selfreflect/selfreflect_ac/_policy_step.cpp
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"

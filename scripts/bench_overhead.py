@@ -1,6 +1,7 @@
 """
 Learning steps/s of SelfReflectAC (its defaults, the paper's configuration, the policy actor without and
-with layer norm) against stock SB3 A2C (default n_steps=5) on the same world.
+with layer norm, the latter also by the eager step the compiled one replaced) against stock SB3 A2C
+(default n_steps=5) on the same world.
 
 All learn for the same number of environment steps in one process, alternating, several times;
 the script prints each run, the medians and their ratios (target: SelfReflectAC / A2C >= 1.0).
@@ -25,18 +26,28 @@ from sb3_selfreflect.experiments.sweep import positive_int
 ENV_ID = "GridHoming-v0"
 # The grid world with returns in (0, 1), so that the paper's sigmoid critic learns too (docs/ALGORITHM.md).
 ENV_KWARGS = dict(step_reward=0.07)
+LAYER_NORM_POLICY = {"policy_kwargs": {"actor_output": "policy", "layer_norm": True}}
 SELFREFLECT = {
     "SelfReflectAC": {},
     "SelfReflectAC (paper)": paper_hyperparameters(),
     "SelfReflectAC (policy actor)": {"policy_kwargs": {"actor_output": "policy"}},
-    "SelfReflectAC (policy actor, layer norm)": {"policy_kwargs": {"actor_output": "policy", "layer_norm": True}},
+    "SelfReflectAC (policy actor, layer norm)": LAYER_NORM_POLICY,
+    "SelfReflectAC (policy actor, layer norm, eager step)": LAYER_NORM_POLICY,
 }
+
+
+class EagerStepSelfReflectAC(SelfReflectAC):
+    """The policy actor's step by tensor operations, as before the compiled step: what the latter gains."""
+
+    def _bind_compiled_step(self) -> None:
+        self._compiled_step = None
 
 
 def steps_per_second(algo: str, steps: int, seed: int) -> float:
     env = gym.make(ENV_ID, **ENV_KWARGS)
     if algo in SELFREFLECT:
-        model = SelfReflectAC("BlendedPolicy", env, seed=seed, **SELFREFLECT[algo])
+        algorithm = EagerStepSelfReflectAC if "eager step" in algo else SelfReflectAC
+        model = algorithm("BlendedPolicy", env, seed=seed, **SELFREFLECT[algo])
         callback = SelfReflectionCallback()
     else:
         model = A2C("MlpPolicy", env, seed=seed, device="cpu")

@@ -24,7 +24,7 @@ def build_wheel(source_files: dict[str, Path], folder: Path) -> Path:
     source = folder / "source"
     for name, path in source_files.items():
         if path.is_dir():
-            shutil.copytree(path, source / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+            shutil.copytree(path, source / name, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info", "*.so"))
         else:
             (source / name).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy(path, source / name)
@@ -38,7 +38,7 @@ def build_wheel(source_files: dict[str, Path], folder: Path) -> Path:
 def venv(tmp_path_factory) -> Path:
     """The virtualenv's bin folder, this project's wheel and another project's ``envs`` installed in it."""
     root = tmp_path_factory.mktemp("install")
-    files = {name: ROOT / name for name in ("setup.cfg", "pyproject.toml", "README.md", "sb3_selfreflect")}
+    files = {name: ROOT / name for name in ("setup.py", "setup.cfg", "pyproject.toml", "README.md", "sb3_selfreflect")}
     ours = build_wheel(files, root / "ours")
     other = root / "other"
     (other / "envs").mkdir(parents=True)
@@ -71,6 +71,11 @@ def test_the_wheel_holds_one_top_level_package_with_its_worlds_configs_and_page(
     assert {name.split("/")[0] for name in names if ".dist-info/" not in name} == {"sb3_selfreflect"}
     for shipped in ("envs/homing/visual_homing.py", "zoo_configs/selfreflect_ac.yml", "studio/static/index.html"):
         assert f"sb3_selfreflect/{shipped}" in names, shipped
+    # The policy actor's step, compiled when the wheel was built, with its interface for type checkers.
+    assert any(
+        name.startswith("sb3_selfreflect/selfreflect_ac/_policy_step.") and name.endswith(".so") for name in names
+    )
+    assert "sb3_selfreflect/selfreflect_ac/_policy_step.pyi" in names
 
 
 def test_another_projects_envs_installs_beside_it_and_the_worlds_make_by_module(venv: Path) -> None:

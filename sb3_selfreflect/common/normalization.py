@@ -48,6 +48,11 @@ class RunningMeanVar(nn.Module):
         """:return: √(variance + ε)"""
         return th.sqrt(self.var + self.epsilon)
 
+    def forget_std(self) -> None:
+        """Drop the cached standard deviation: the statistics were written where torch counts no version
+        (the policy actor's compiled step writes them through numpy views)."""
+        self._std = None
+
     def normalize(self, x: th.Tensor) -> th.Tensor:
         """:return: (x − mean) / √(variance + ε), in the dtype of ``x``"""
         # The standard deviation once per change of the statistics (this runs twice per learning step):

@@ -496,14 +496,20 @@ class BlendedPolicy(BasePolicy):
         for index in range(len(layers) - 1, -1, -1):
             grad = _layer_backward(layers[index], grad, forward_pass, index, gradients)
 
-    def _features(self, obs: PyTorchObs, observe: bool) -> th.Tensor:
+    def preprocessed_features(self, obs: PyTorchObs) -> th.Tensor:
+        """
+        :param obs: batch of observations
+        :return: their features F before the running standardisation (``normalize_features``)
+        """
         if self._flattens:
             # FlattenExtractor's one operation without its two module calls (twice a learning step).
             # (A Dict space has no FlattenExtractor: the preprocessed observation is one tensor.)
             preprocessed = cast(th.Tensor, preprocess_obs(obs, self.observation_space, self.normalize_images))
-            features = preprocessed.flatten(1)
-        else:
-            features = self.extract_features(obs, self.features_extractor)
+            return preprocessed.flatten(1)
+        return self.extract_features(obs, self.features_extractor)
+
+    def _features(self, obs: PyTorchObs, observe: bool) -> th.Tensor:
+        features = self.preprocessed_features(obs)
         if self.feature_normalizer is not None:
             if observe:
                 self.feature_normalizer.update(features[0])

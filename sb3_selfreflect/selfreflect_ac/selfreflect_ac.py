@@ -25,6 +25,7 @@ from torch import nn
 from sb3_selfreflect.common.episodes import EpisodeRecord, episode_success
 from sb3_selfreflect.common.normalization import RewardScaler
 from sb3_selfreflect.common.schedules import as_schedule
+from sb3_selfreflect.selfreflect_ac.native import PolicyStep, compiled_step
 from sb3_selfreflect.selfreflect_ac.policies import BlendedPolicy, ForwardPass
 from sb3_selfreflect.selfreflect_ac.traces import BetaRule, EligibilityTrace, TraceMode
 
@@ -333,6 +334,8 @@ class SelfReflectAC(BaseAlgorithm):
         self._policy_gradient_views: dict[th.Tensor, th.Tensor] = {}
         self._policy_step: th.Tensor | None = None
         self._pending_policy: tuple[th.Tensor, ForwardPass, int] | None = None
+        # The compiled step over these tensors (native.py), bound by learn(): loading rebinds them.
+        self._compiled_step: PolicyStep | None = None
         if self.policy_actor:
             self.policy_trace = EligibilityTrace(n_actor, self.gamma, self.trace_lambda, device=self.device)
             self._policy_gradient = th.zeros_like(self._actor_flat)
@@ -398,7 +401,7 @@ class SelfReflectAC(BaseAlgorithm):
         derived = [
             *("_critic_params", "_actor_params", "_critic_flat", "_actor_flat", "_averaging", "_obs_cache"),
             *("_critic_gradient", "_actor_gradient", "_gradient_views", "_step_buffers"),
-            *("_policy_gradient", "_policy_gradient_views", "_policy_step", "_pending_policy"),
+            *("_policy_gradient", "_policy_gradient_views", "_policy_step", "_pending_policy", "_compiled_step"),
         ]
         return [*super()._excluded_save_params(), *derived, "_chain"]
 
@@ -456,6 +459,10 @@ class SelfReflectAC(BaseAlgorithm):
         self.n_averaged += 1
         eta_plus_one = 1.0 / self.average_share
         rate = eta_plus_one / (self.n_averaged + eta_plus_one - 1.0)
+        if self._compiled_step is not None:
+            self._compiled_step.average(rate)
+            self._forget_feature_std(self.averaged_policy)
+            return
         # One call for all the tensors (torch.optim's multi-tensor path): a loop of lerp_ cost 2x.
         th._foreach_lerp_(*self._averaging, rate)
 
@@ -500,6 +507,7 @@ class SelfReflectAC(BaseAlgorithm):
                 "reflected on or rewound",
                 stacklevel=2,
             )
+        self._bind_compiled_step()
         callback.on_training_start(locals(), globals())
         callback.on_rollout_start()
         while self.num_timesteps < total_timesteps:
@@ -508,6 +516,10 @@ class SelfReflectAC(BaseAlgorithm):
         callback.on_rollout_end()
         callback.on_training_end()
         return self
+
+    def _bind_compiled_step(self) -> None:
+        """The compiled step over this model's tensors (loading rebinds them), where it covers the configuration."""
+        self._compiled_step = compiled_step(self)
 
     def _learning_step(self, callback: BaseCallback, log_interval: int | None) -> bool:
         """One environment step and its online update; returns whether training goes on."""
@@ -568,6 +580,8 @@ class SelfReflectAC(BaseAlgorithm):
         """V(s'), 0 when the episode terminated (``obs_tensor`` None)."""
         if obs_tensor is None:
             return 0.0
+        if self._compiled_step is not None:
+            return self._compiled_step.value(self._compiled_features(obs_tensor))
         with th.no_grad():
             return float(self.policy.predict_values(obs_tensor).item())
 
@@ -592,6 +606,13 @@ class SelfReflectAC(BaseAlgorithm):
         a policy, V(s) only: ∇V(s) waits, with the policy's own gradient, for the TD error's sign,
         and :meth:`_update` takes both by one backward sweep into the tensors returned here.
         """
+        if self._compiled_step is not None:
+            # The draw's uniform first: the eager step draws it after the forward pass, the same number.
+            uniform = self._rng.random() if explore else 0.0
+            action, value = self._compiled_step.act(self._compiled_features(obs_tensor), explore, uniform)
+            if explore:
+                self._forget_feature_std(self.policy)
+            return action, value, self._critic_gradient, self._actor_gradient
         q_values, forward_pass = self.policy.forward_for_gradients(obs_tensor, observe=explore)
         if self.policy_actor:
             action = self._draw(q_values) if explore else int(self.policy.winners(q_values).item())
@@ -607,6 +628,16 @@ class SelfReflectAC(BaseAlgorithm):
         else:
             action = int(self.policy.winners(q_values).item())
         return (action, *self._value_and_gradients(q_values, forward_pass, action))
+
+    def _compiled_features(self, obs_tensor: th.Tensor) -> np.ndarray:
+        """One observation's features F, unstandardised, as the compiled step reads them."""
+        return self.policy.preprocessed_features(obs_tensor)[0].numpy()
+
+    @staticmethod
+    def _forget_feature_std(policy: BlendedPolicy | None) -> None:
+        """The compiled step wrote ``policy``'s feature statistics: its cached standard deviation is stale."""
+        if policy is not None and policy.feature_normalizer is not None:
+            policy.feature_normalizer.forget_std()
 
     def _draw(self, q_values: th.Tensor) -> int:
         """
@@ -639,6 +670,27 @@ class SelfReflectAC(BaseAlgorithm):
         Traces, then Δw = α_w δ e_w and Δθ = α_θ δ e_θ (and a policy's Δθ = α_π δ e_π), added to the
         learning traces and, if ``apply``, to the parameters at once.
         """
+        if self._compiled_step is not None:
+            progress = self._current_progress_remaining
+            alphas = self.lr_schedule(progress), self.actor_lr_schedule(progress)
+            self.logger.record_mean("train/entropy", self._compiled_step.learn(td_error, *alphas, self.ent_coef, apply))
+        else:
+            self._eager_update(critic_gradient, actor_gradient, td_error, apply)
+        self._n_updates += 1
+        self.logger.record_mean("train/td_error", td_error)
+        self.logger.record_mean("train/td_error_abs", abs(td_error))
+        self.logger.record_mean("train/lambda_critic", self.critic_trace.lambda_t)
+        self.logger.record_mean("train/lambda_actor", self.actor_trace.lambda_t)
+        if self.trace_mode == "conjugate":
+            for name, trace in (("critic", self.critic_trace), ("actor", self.actor_trace)):
+                self.logger.record_mean(f"train/beta_{name}", trace.beta)
+                self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
+                self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
+
+    def _eager_update(
+        self, critic_gradient: th.Tensor, actor_gradient: th.Tensor, td_error: float, apply: bool
+    ) -> None:
+        """:meth:`_update` by tensor operations: every configuration the compiled step does not cover."""
         if self._pending_policy is not None:
             # Before any step: the gradient is the one of the forward pass that chose the action.
             q_values, forward_pass, action = self._pending_policy
@@ -660,16 +712,6 @@ class SelfReflectAC(BaseAlgorithm):
         )  # fmt: skip
         if self.policy_trace is not None:
             self._update_policy(td_error, apply)
-        self._n_updates += 1
-        self.logger.record_mean("train/td_error", td_error)
-        self.logger.record_mean("train/td_error_abs", abs(td_error))
-        self.logger.record_mean("train/lambda_critic", self.critic_trace.lambda_t)
-        self.logger.record_mean("train/lambda_actor", self.actor_trace.lambda_t)
-        if self.trace_mode == "conjugate":
-            for name, trace in (("critic", self.critic_trace), ("actor", self.actor_trace)):
-                self.logger.record_mean(f"train/beta_{name}", trace.beta)
-                self.logger.record_mean(f"train/lambda_{name}_at_0", float(trace.clipped_low))
-                self.logger.record_mean(f"train/lambda_{name}_at_max", float(trace.clipped_high))
 
     def _update_policy(self, td_error: float, apply: bool) -> None:
         """The policy's trace and step Δθ = α_π δ e_π, bounded (``policy_kappa``), into its learning trace."""
