@@ -36,6 +36,7 @@ from sb3_selfreflect.experiments.sweep import (
     Job,
     add_sweep_arguments,
     digest,
+    non_negative_int,
     positive_int,
     report_failures,
     run_sweep,
@@ -121,6 +122,7 @@ def plot(runs: list[dict[str, Any]], tasks: list[str], algos: list[str], path: P
 def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=positive_int, default=10)
+    parser.add_argument("--first-seed", type=non_negative_int, default=0, help="seeds first-seed, first-seed + 1, ...")
     parser.add_argument("--tasks", nargs="*", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--algos", nargs="*", default=list(LEARNERS), choices=LEARNERS)
     parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")
@@ -145,7 +147,7 @@ def main() -> None:
         )
         for task in args.tasks
         for algo in args.algos
-        for seed in range(args.seeds)
+        for seed in range(args.first_seed, args.first_seed + args.seeds)
     ]
     sweep = run_sweep(run_one, jobs, out / "jobs", args.workers, args.backend, args.address)
     runs = [dict(sweep.results[job.key], config=config) for job in jobs if job.key in sweep.results]

@@ -274,6 +274,7 @@ def test_counts_on_the_command_line_must_be_whole_and_positive() -> None:
 
 COUNT_FLAGS = [
     ("bench_protocol.py", "--seeds", "0"), ("bench_general.py", "--workers", "0"), ("bench_car.py", "--u-seeds", "0"),
+    ("bench_general.py", "--first-seed", "-1"),
     ("bench_car.py", "--curve-every", "-1"), ("bench_grid_reflection.py", "--eval-episodes", "0"),
     ("bench_home_test.py", "--per-ring", "0"), ("bench_home_test.py", "--reach-poses", "0"),
     ("bench_overhead.py", "--threads", "0"), ("bench_step_backends.py", "--calls", "0"),
