@@ -169,3 +169,5 @@ def test_the_compiled_step_refuses_a_policy_that_overflowed_and_arrays_it_cannot
     flat = model._actor_flat.numpy()
     with pytest.raises(ValueError, match="value trace: 3 elements"):
         PolicyStep(flat, flat[:3], flat, flat, None, [(0, 4, 2, 0, -1, 0.0)], 1.0, 0.8, 1.0, 1.0, [], [])
+    with pytest.raises(ValueError, match="layer 0 does not fit theta"):  # a weight past theta's end
+        PolicyStep(flat, flat, flat, flat, None, [(0, 4, 2, len(flat) - 4, -1, 0.0)], 1.0, 0.8, 1.0, 1.0, [], [])

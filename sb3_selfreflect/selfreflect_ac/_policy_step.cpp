@@ -65,6 +65,18 @@ class PolicyStep {
       throw py::value_error("the layers must end with the actor layer, a linear one");
     n_in_ = layers_.front().in;
     n_actions_ = layers_.back().out;
+    // Every offset and size inside theta and the layers chained: a bad list must not write past an array.
+    int64_t width = n_in_;
+    for (size_t k = 0; k < layers_.size(); ++k) {
+      const Layer& layer = layers_[k];
+      const bool linear = layer.kind == kLinear;
+      const bool fits = layer.in == width && layer.out > 0 && (linear || layer.out == layer.in) &&
+                        (!linear || (layer.weight >= 0 && layer.weight + layer.out * layer.in <= n_)) &&
+                        (!linear || layer.bias < 0 || layer.bias + layer.out <= n_) && layer.kind >= kLinear &&
+                        layer.kind <= kIdentity;
+      if (!fits) throw py::value_error("layer " + std::to_string(k) + " does not fit theta or the layer before it");
+      width = layer.out;
+    }
     if (!normaliser.is_none()) {
       auto stats = normaliser.cast<std::tuple<py::array, py::array, py::array, double>>();
       arrays_.push_back(std::get<0>(stats));
@@ -90,6 +102,8 @@ class PolicyStep {
     policy_gradient_.resize(n_);
     probs_.resize(n_actions_);
     log_probs_.resize(n_actions_);
+    cdf_.resize(n_actions_);
+    preference_gradient_.resize(n_actions_);
     int64_t widest = n_in_;
     for (const Layer& layer : layers_) widest = std::max(widest, layer.out);
     upstream_.resize(widest);
@@ -120,16 +134,15 @@ class PolicyStep {
     // Generator.choice(p=pi): the cumulative sum of pi / sum(pi), divided by its last element, searched.
     double sum = 0;
     for (float p : probs_) sum += p;
-    std::vector<double> cdf(n_actions_);
     double running = 0;
-    for (int64_t i = 0; i < n_actions_; ++i) cdf[i] = running += probs_[i] / sum;
-    const double last = cdf.back();
+    for (int64_t i = 0; i < n_actions_; ++i) cdf_[i] = running += probs_[i] / sum;
+    const double last = cdf_.back();
     if (!std::isfinite(last))
       throw py::value_error("the policy's probabilities are not finite: the actor's preferences overflowed or are "
                             "NaN; lower actor_learning_rate or set policy_kappa");
     action_ = n_actions_ - 1;
     for (int64_t i = 0; i < n_actions_; ++i)
-      if (cdf[i] / last > uniform) {
+      if (cdf_[i] / last > uniform) {
         action_ = i;
         break;
       }
@@ -147,7 +160,7 @@ class PolicyStep {
     for (int64_t i = 0; i < n_actions_; ++i) entropy += probs_[i] * log_probs_[i];
     entropy = -entropy;
     const float c = static_cast<float>(ent_coef * ((td > 0) - (td < 0)));
-    std::vector<float> top(n_actions_);
+    std::vector<float>& top = preference_gradient_;
     for (int64_t i = 0; i < n_actions_; ++i) {
       top[i] = -probs_[i];
       if (i == action_) top[i] += 1.0f;
@@ -177,7 +190,8 @@ class PolicyStep {
     return entropy;
   }
 
-  // Each averaged array a moves towards its online one b by torch.lerp's formula.
+  // Each averaged array a moves towards its online one b by torch.lerp's two branches (its CPU kernel
+  // fuses the multiply-add, so the last bit may differ).
   void average(double rate) {
     for (size_t k = 0; k < averages_.size(); ++k) {
       if (averages_[k].dtype().itemsize() == 8)
@@ -322,7 +336,8 @@ class PolicyStep {
   float gamma_lambda_;
   double kappa_, policy_kappa_;
   Pass now_, next_;
-  std::vector<float> gradient_, policy_gradient_, probs_, log_probs_, upstream_, downstream_;
+  std::vector<float> gradient_, policy_gradient_, probs_, log_probs_, upstream_, downstream_, preference_gradient_;
+  std::vector<double> cdf_;
   int64_t action_ = 0;
 };
 
