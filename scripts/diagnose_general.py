@@ -1,12 +1,17 @@
 """
 One SelfReflectAC run on a task of bench_general.py, traced every 10 % of its steps: ε, episodes,
 mean training return of the last 50 episodes, mean |δ|, the critic's w and b, V and Q at the
-start state, reflect/rewind counts and the greedy success rate (the benchmark's evaluation).
+start state, reflect/rewind counts and the greedy success rate (the benchmark's evaluation). With
+``--final-episodes N``, the trained policy's greedy success over N episodes at the
+end (the benchmark's first ones and more), for the policy :meth:`predict` acts with (the average)
+and for the learning policy apart: how far a seed's rate lies from the task's line.
 
     python scripts/diagnose_general.py FrozenLake-4x4 --seed 0 --kwargs '{"kappa": 2.0}'
+    python scripts/diagnose_general.py Acrobot --seed 3 --no-reflection --final-episodes 200
 """
 
 import argparse
+import dataclasses
 import json
 
 import gymnasium as gym
@@ -16,6 +21,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_selfreflect.envs  # noqa: F401  (registers GridHoming-v0)
 from sb3_selfreflect import SelfReflectAC, SelfReflectionCallback
+from sb3_selfreflect.experiments.sweep import non_negative_int
 from sb3_selfreflect.experiments.tasks import TASKS, greedy_rate
 
 
@@ -51,14 +57,19 @@ class Trace(BaseCallback):
         return True
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("task", choices=list(TASKS))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--kwargs", type=json.loads, default={}, help="SelfReflectAC hyperparameters (JSON)")
     parser.add_argument("--reflection", type=json.loads, default={}, help="SelfReflectionCallback arguments (JSON)")
     parser.add_argument("--no-reflection", action="store_true")
-    args = parser.parse_args()
+    parser.add_argument("--final-episodes", type=non_negative_int, default=0, help="greedy episodes at the end")
+    return parser
+
+
+def main() -> None:
+    args = parser().parse_args()
     th.set_num_threads(1)
     task = TASKS[args.task]
     env, eval_env = task.make(), task.make()
@@ -67,6 +78,11 @@ def main() -> None:
     if not args.no_reflection:
         callbacks.append(SelfReflectionCallback(**args.reflection))
     model.learn(task.steps, callback=callbacks)
+    if args.final_episodes > 0:
+        final = dataclasses.replace(task, eval_episodes=args.final_episodes)
+        for name, acting in (("acting", model), ("learning", model.policy)):
+            rate = greedy_rate(acting, eval_env, final)
+            print(f"{name} policy: greedy success {rate:.3f} over {final.eval_episodes} episodes", flush=True)
 
 
 if __name__ == "__main__":

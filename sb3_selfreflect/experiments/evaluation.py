@@ -4,7 +4,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.type_aliases import PolicyPredictor
 
 
 @dataclass(frozen=True)
@@ -26,7 +26,7 @@ class GreedyEpisode:
     truncated: bool
 
 
-def greedy_episode(model: BaseAlgorithm, env: gym.Env, seed: int | None = None) -> GreedyEpisode:
+def greedy_episode(model: PolicyPredictor, env: gym.Env, seed: int | None = None) -> GreedyEpisode:
     """
     Run one episode of ``model``'s deterministic policy on ``env``, learning nothing. (A car's
     evaluation on held-out maps runs through its training pipeline's vectorised wrappers instead:

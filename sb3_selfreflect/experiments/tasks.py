@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.type_aliases import PolicyPredictor
 
 from sb3_selfreflect.experiments.evaluation import greedy_episode
 from sb3_selfreflect.experiments.learners import make_algorithm
@@ -101,7 +102,7 @@ def make_learner(
     return make_algorithm(name.lower(), env, seed), None
 
 
-def greedy_rate(model: BaseAlgorithm, env: gym.Env, task: Task) -> float:
+def greedy_rate(model: PolicyPredictor, env: gym.Env, task: Task) -> float:
     """
     The share of ``task.eval_episodes`` greedy episodes (seeded 10 000, 10 001, ...) that succeed
     by the task's own rule: a return, or ending before a length. Not
