@@ -2,9 +2,9 @@
 One SelfReflectAC run on a task of bench_general.py, traced every 10 % of its steps: ε, episodes,
 mean training return of the last 50 episodes, mean |δ|, the critic's w and b, V and Q at the
 start state, reflect/rewind counts and the greedy success rate (the benchmark's evaluation). With
-``--final-episodes N``, the trained policy's greedy success over N episodes at the
-end (the benchmark's first ones and more), for the policy :meth:`predict` acts with (the average)
-and for the learning policy apart: how far a seed's rate lies from the task's line.
+``--final-episodes N``, the greedy success over N episodes at the end (the benchmark's first ones
+and more) of the policy ``predict`` acts with (the average) and of the learning policy apart: how
+far a seed's rate lies from the task's line.
 
     python scripts/diagnose_general.py FrozenLake-4x4 --seed 0 --kwargs '{"kappa": 2.0}'
     python scripts/diagnose_general.py Acrobot --seed 3 --no-reflection --final-episodes 200
