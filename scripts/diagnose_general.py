@@ -80,7 +80,9 @@ def main() -> None:
     model.learn(task.steps, callback=callbacks)
     if args.final_episodes > 0:
         final = dataclasses.replace(task, eval_episodes=args.final_episodes)
-        for name, acting in (("acting", model), ("learning", model.policy)):
+        # Without an average the two are one policy: score it once.
+        policies = [("acting", model)] + ([("learning", model.policy)] if model.averaged_policy is not None else [])
+        for name, acting in policies:
             rate = greedy_rate(acting, eval_env, final)
             print(f"{name} policy: greedy success {rate:.3f} over {final.eval_episodes} episodes", flush=True)
 

@@ -1,4 +1,5 @@
-"""scripts/diagnose_general.py: one traced run, and the greedy success of both policies at the end."""
+"""scripts/diagnose_general.py: one traced run, and the greedy success of both policies at the end
+(its counts are refused with the other scripts' in test_sweep.py)."""
 
 import dataclasses
 import re
@@ -30,9 +31,3 @@ def test_final_episodes_scores_the_acting_and_the_learning_policy(diagnose, monk
     assert set(rates) == {"acting", "learning"}
     for rate in rates.values():  # a share of 7 episodes
         assert any(abs(float(rate) - k / 7) < 1e-3 for k in range(8))
-
-
-def test_final_episodes_refuses_a_negative_count(diagnose, capsys) -> None:
-    with pytest.raises(SystemExit):
-        diagnose.parser().parse_args(["GridHoming", "--final-episodes", "-1"])
-    assert "--final-episodes" in capsys.readouterr().err

@@ -278,7 +278,7 @@ COUNT_FLAGS = [
     ("bench_car.py", "--curve-every", "-1"), ("bench_grid_reflection.py", "--eval-episodes", "0"),
     ("bench_home_test.py", "--per-ring", "0"), ("bench_home_test.py", "--reach-poses", "0"),
     ("bench_overhead.py", "--threads", "0"), ("bench_step_backends.py", "--calls", "0"),
-    ("diagnose_cooldown.py", "--episodes", "0"),
+    ("diagnose_cooldown.py", "--episodes", "0"), ("diagnose_general.py", "--final-episodes", "-1"),
     ("diagnose_visual_homing.py", "--episodes", "-2"), ("imitate_oracle.py", "--rounds", "0"),
     ("imitate_oracle.py", "--max-steps", "0"),
 ]  # fmt: skip
